@@ -1,20 +1,28 @@
-"""Typed errors shared by the pipeline, the worker and the API.
+"""The one error family of marsprint: every code a client can meet, each defined once.
 
 Every error carries a stable machine-readable ``code`` (what clients branch on), a readable
-``detail`` and structured fields.  The pipeline raises them; the worker stores ``code`` and
-``detail`` on a failed job; the API maps them to HTTP responses in one place
-(``services/api/app/errors.py``).  This module is pure Python so the API can import it
-without the pipeline's heavy dependencies.
+``detail`` and structured fields.  Each class names its own code, and codes are unique across
+the family (checked when a class is defined), so a code names exactly one situation.  The
+pipeline raises the :class:`PipelineError` branch; the job service raises the rest.  Two places
+translate: the API maps errors to HTTP statuses (``services/api/app/errors.py``) and the worker
+maps them to a failed job (``services/worker/failures.py``).  A renamed code lists its old
+names in ``renamed_from``; the OpenAPI document's changelog is built from them.  This module is
+pure Python so the API can import it without the pipeline's heavy dependencies.
 """
 
 from __future__ import annotations
 
+import re
 from collections.abc import Iterable, Mapping
-from typing import Any
+from typing import Any, ClassVar
+
+#: Every code of the family → the class that owns it (filled as classes are defined).
+ERROR_CODES: dict[str, type[MarsprintError]] = {}
+_CODE = re.compile(r"^[a-z][a-z0-9_]*$")
 
 
-class PipelineError(Exception):
-    """Base of every error the reconstruction pipeline raises on purpose.
+class MarsprintError(Exception):
+    """Base of every error marsprint reports on purpose.
 
     Parameters
     ----------
@@ -24,9 +32,28 @@ class PipelineError(Exception):
         Structured context (shapes, values, file names) kept for reports and logs.
     """
 
-    code: str = "pipeline_error"
-    #: HTTP status the API uses when this error is raised while validating a request.
-    http_status: int = 422
+    #: Stable machine-readable code; every subclass names its own.
+    code: ClassVar[str]
+    #: Codes this one replaced (kept so the spec's changelog can map old clients' codes).
+    renamed_from: ClassVar[tuple[str, ...]] = ()
+
+    def __init_subclass__(cls, **kwargs: Any) -> None:
+        super().__init_subclass__(**kwargs)
+        code = cls.__dict__.get("code")
+        if not isinstance(code, str) or not _CODE.match(code):
+            raise TypeError(f"{cls.__name__} must name its own code (lower_snake_case), got {code!r}")
+        # Redefinition by a module reload replaces the class; anything else must not reuse a name.
+        others = [c for c in ERROR_CODES.values() if _path(c) != _path(cls)]
+        current = {c.code: c for c in others}
+        retired = {old: c for c in others for old in c.renamed_from}
+        clash = current.get(code) or retired.get(code)
+        if clash is not None:
+            raise TypeError(f"{cls.__name__}: code {code!r} is already used by {clash.__name__}")
+        for old in cls.__dict__.get("renamed_from", ()):
+            # An old code may have been split between several new ones, but never be a live code.
+            if old in current:
+                raise TypeError(f"{cls.__name__}: old code {old!r} is the live code of {current[old].__name__}")
+        ERROR_CODES[code] = cls
 
     def __init__(self, detail: str, **fields: Any) -> None:
         super().__init__(detail)
@@ -45,6 +72,12 @@ class PipelineError(Exception):
         return f"{self.code}: {self.detail}"
 
 
+class PipelineError(MarsprintError):
+    """The reconstruction pipeline refused its input or could not finish (base of its errors)."""
+
+    code = "pipeline_error"
+
+
 def validation_problems(errors: Iterable[Mapping[str, Any]], root: str = "request") -> list[str]:
     """Name every offending field of a pydantic validation error, one ``"loc: msg"`` each.
 
@@ -61,6 +94,10 @@ def validation_problems(errors: Iterable[Mapping[str, Any]], root: str = "reques
         loc = [str(p) for p in err.get("loc", ()) if p not in ("body", "query", "path", "form")]
         problems.append(f"{'.'.join(loc) or root}: {err.get('msg', 'invalid')}")
     return problems
+
+
+def _path(cls: type) -> str:
+    return f"{cls.__module__}.{cls.__qualname__}"
 
 
 def _jsonable(value: Any) -> Any:
@@ -83,14 +120,12 @@ class ImageFormatError(InputError):
     """An image could not be decoded or has an unsupported format."""
 
     code = "invalid_image"
-    http_status = 415
 
 
 class ImageTooLargeError(InputError):
     """An image exceeds the configured pixel or byte limits (decompression bombs included)."""
 
     code = "image_too_large"
-    http_status = 413
 
 
 class ImageSizeMismatchError(InputError):
@@ -153,7 +188,6 @@ class StageError(PipelineError):
     """A stage failed for a reason that is not the caller's input."""
 
     code = "stage_failed"
-    http_status = 500
 
     def __init__(self, detail: str, *, stage: str, **fields: Any) -> None:
         super().__init__(detail, stage=stage, **fields)
@@ -182,14 +216,12 @@ class CancelledError(PipelineError):
     """The job was cancelled; raised at a stage boundary."""
 
     code = "cancelled"
-    http_status = 409
 
 
 class SourceError(PipelineError):
     """A rover image source (NASA raw-image API) failed or answered something unusable."""
 
     code = "source_error"
-    http_status = 502
 
 
 class SourceUnreachableError(SourceError):
@@ -202,7 +234,6 @@ class SourceTimeoutError(SourceError):
     """The raw-image API did not answer within the configured timeout, on every retry."""
 
     code = "source_timeout"
-    http_status = 504
 
 
 class SourceMalformedError(SourceError):
@@ -215,28 +246,24 @@ class SourceHostNotAllowedError(SourceError):
     """A URL (base, image or redirect target) points at a host outside the allowed list."""
 
     code = "source_host_not_allowed"
-    http_status = 400
 
 
 class SourceNotFoundError(SourceError):
     """No image of the requested camera exists at this sol and spacecraft clock."""
 
     code = "source_not_found"
-    http_status = 404
 
 
 class NoStereoPartnerError(SourceError):
     """A left image exists at this spacecraft clock, but no right image pairs with it."""
 
     code = "no_stereo_partner"
-    http_status = 404
 
 
 class ThumbnailOnlyError(SourceError):
     """Only thumbnails exist at this spacecraft clock: too small to reconstruct from."""
 
     code = "thumbnail_only"
-    http_status = 422
 
 
 class CameraModelError(CalibrationError):
@@ -251,15 +278,146 @@ class StereoGeometryError(CalibrationError):
     code = "invalid_stereo_geometry"
 
 
-class StorageError(PipelineError):
+# --- the job service: stores, queue, worker --------------------------------------------------
+
+
+class StorageError(MarsprintError):
     """The artifact store could not read or write (disk full, permissions, bucket unreachable)."""
 
-    code = "storage_error"
-    http_status = 503
+    code = "artifact_store_error"
+    renamed_from = ("storage_error",)
 
 
-class JobTimeoutError(PipelineError):
-    """A job ran past its time limit."""
+class ArtifactMissingError(StorageError):
+    """The artifact store holds no object of that name for the job (never written, or pruned)."""
 
-    code = "timeout"
-    http_status = 504
+    code = "artifact_missing"
+    renamed_from = ("artifact_not_found",)
+
+
+class JobStoreUnavailableError(MarsprintError):
+    """The job store (Redis) is unreachable; the request may be retried."""
+
+    code = "job_store_unavailable"
+    renamed_from = ("store_unavailable",)
+
+
+class QueueUnavailableError(MarsprintError):
+    """The broker did not accept the job; it is recorded as failed, not left queued."""
+
+    code = "queue_unavailable"
+
+
+class JobTimeoutError(MarsprintError):
+    """A job ran past its soft or hard time limit and was stopped."""
+
+    code = "job_timeout"
+    renamed_from = ("timeout",)
+
+
+class ComponentMissingError(MarsprintError):
+    """The worker lacks a component the job needs (a package or module absent from its image)."""
+
+    code = "worker_component_missing"
+    renamed_from = ("unavailable",)
+
+
+class InvalidTaskPayloadError(MarsprintError):
+    """The queued task message does not describe a job (malformed or from an incompatible API)."""
+
+    code = "invalid_task_payload"
+    renamed_from = ("invalid_payload",)
+
+
+class InternalError(MarsprintError):
+    """Unexpected server or worker error; no details are exposed (the logs hold the traceback)."""
+
+    code = "internal_error"
+
+
+# --- requests to the API ---------------------------------------------------------------------
+
+
+class InvalidRequestError(MarsprintError):
+    """A field is missing, unknown or out of range (each offending field is named)."""
+
+    code = "invalid_request"
+
+
+class MalformedRequestError(MarsprintError):
+    """The request body cannot be parsed at all (broken multipart framing, no boundary)."""
+
+    code = "bad_request"
+
+
+class UnsupportedContentTypeError(MarsprintError):
+    """The request body is neither multipart/form-data nor application/json."""
+
+    code = "unsupported_content_type"
+
+
+class UploadTooLargeError(MarsprintError):
+    """The request body or one of its parts exceeds its byte limit."""
+
+    code = "upload_too_large"
+
+
+class UnauthorizedError(MarsprintError):
+    """An API key is required and none (or an unknown one) was sent."""
+
+    code = "unauthorized"
+
+
+class QuotaExceededError(MarsprintError):
+    """The API key already has as many unfinished jobs as its quota allows."""
+
+    code = "quota_exceeded"
+
+
+class JobNotFoundError(MarsprintError):
+    """No job has that id (unknown, malformed, expired, or another key's)."""
+
+    code = "job_not_found"
+
+
+class UnknownArtifactError(MarsprintError):
+    """The name is not on the fixed artifact list."""
+
+    code = "unknown_artifact"
+
+
+class ArtifactNotProducedError(MarsprintError):
+    """A valid artifact name the succeeded job did not produce (a format it was not asked for)."""
+
+    code = "artifact_not_produced"
+    renamed_from = ("artifact_not_found",)
+
+
+class JobNotSucceededError(MarsprintError):
+    """Artifacts and metrics exist only once a job succeeded."""
+
+    code = "job_not_succeeded"
+
+
+class JobFinishedError(MarsprintError):
+    """A job in a final state cannot be cancelled."""
+
+    code = "job_finished"
+
+
+class PathNotFoundError(MarsprintError):
+    """No route or page file at that path."""
+
+    code = "not_found"
+
+
+class MethodNotAllowedError(MarsprintError):
+    """The path exists but not with that HTTP method (``Allow`` names the methods it has)."""
+
+    code = "method_not_allowed"
+
+
+class HttpError(MarsprintError):
+    """Any other HTTP-level refusal by the web framework (the status says which)."""
+
+    code = "http_error"

@@ -20,11 +20,12 @@ import redis
 from pydantic import BaseModel, ConfigDict, Field
 
 from shared.config import Settings
+from shared.errors import CancelledError
 from shared.schemas import (
     ARTIFACT_MEDIA_TYPES,
     GPU_STEREO_METHODS,
     ArtifactLink,
-    JobError,
+    ErrorResponse,
     JobKind,
     JobLinks,
     JobOptions,
@@ -148,7 +149,7 @@ class JobRecord(BaseModel):
         base = JOB_PATH.format(job_id=self.id)
         error = None
         if self.error_code is not None:
-            error = JobError(code=self.error_code, detail=self.error_detail or "")
+            error = ErrorResponse(code=self.error_code, detail=self.error_detail or "")
         return JobPublic(
             id=self.id,
             kind=self.kind,
@@ -295,7 +296,7 @@ class JobStore:
         job_id: str,
         status: JobStatus,
         *,
-        error: JobError | None = None,
+        error: ErrorResponse | None = None,
         artifacts: list[StoredArtifact] | None = None,
     ) -> bool:
         """Move a running job to a final state; False when it already was final."""
@@ -312,7 +313,7 @@ class JobStore:
 
     def request_cancel(self, job_id: str) -> JobRecord | None:
         """Cancel a queued job now, or flag a running one; the record after, None when unknown."""
-        cancelled = JobError(code="cancelled", detail="cancelled by the client before it started")
+        cancelled = ErrorResponse(code=CancelledError.code, detail="cancelled by the client before it started")
         if not self._apply(
             job_id,
             JobStatus.queued.value,

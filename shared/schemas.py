@@ -363,26 +363,27 @@ class JobUpload(JobOptions):
 
 
 class ErrorResponse(BaseModel):
-    """The one error shape of the API: a stable machine code and a readable explanation."""
+    """The one error shape: an HTTP error's body, and why a job failed or was cancelled.
 
-    model_config = ConfigDict(
-        json_schema_extra={"examples": [{"code": "job_not_found", "detail": "no job with id 3f1c…"}]}
-    )
-
-    code: str = Field(description="Stable machine-readable code clients branch on.", examples=["invalid_image"])
-    detail: str = Field(description="What went wrong, naming the offending field or value.")
-
-
-class JobError(BaseModel):
-    """Why a job failed (or was cancelled)."""
+    ``code`` is one of the codes of ``shared.errors`` (the spec lists them all, with the HTTP
+    status each is answered with, under ``x-error-codes``); ``detail`` is for people.
+    """
 
     model_config = ConfigDict(
         frozen=True,
-        json_schema_extra={"examples": [{"code": "no_texture", "detail": "the pair carries too little texture"}]},
+        json_schema_extra={"examples": [{"code": "job_not_found", "detail": "no job with id 3f1c…"}]},
     )
 
-    code: str = Field(description="Stable code (the pipeline error's code, or timeout/internal_error).")
-    detail: str = Field(description="Readable reason.")
+    code: str = Field(
+        description="Stable machine-readable code clients branch on (listed in `x-error-codes`).",
+        examples=["invalid_image"],
+    )
+    detail: str = Field(description="What went wrong, naming the offending field or value.")
+
+
+#: Stages every job reports, in order (``JobPublic.stage``); rover jobs and jobs with camera
+#: models report ``fetch`` / ``rectification`` before them, and a succeeded job ends at ``done``.
+JOB_STAGES: tuple[str, ...] = ("inputs", "stereo", "depth", "completion", "printable", "export", "metrics", "preview")
 
 
 class ArtifactLink(BaseModel):
@@ -473,7 +474,7 @@ class JobPublic(BaseModel):
     cancel_requested: bool = Field(description="A cancel was asked for; the worker stops at the next stage.")
     options: JobOptions = Field(description="The options the job runs with.")
     source: RoverSource | None = Field(default=None, description="The rover pair, for rover jobs.")
-    error: JobError | None = Field(default=None, description="Why it failed or was cancelled.")
+    error: ErrorResponse | None = Field(default=None, description="Why it failed or was cancelled.")
     artifacts: list[ArtifactLink] = Field(description="Published artifacts (filled when it succeeds).")
     links: JobLinks = Field(description="Related resources.")
 

@@ -19,15 +19,8 @@ from pathlib import Path
 from typing import IO, Any, Protocol
 
 from shared.config import Settings
-from shared.errors import StorageError
+from shared.errors import ArtifactMissingError, StorageError
 from shared.schemas import ARTIFACT_MEDIA_TYPES, INPUT_NAMES
-
-
-class ArtifactMissingError(StorageError):
-    """The job has no object of that name (never written, or pruned)."""
-
-    code = "artifact_not_found"
-    http_status = 404
 
 
 def canonical_job_id(job_id: str) -> str:

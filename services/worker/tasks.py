@@ -1,8 +1,8 @@
 """The one Celery task: validate the payload, run the pipeline, publish artifacts, record status.
 
 A thin adapter (no numerical code here): :func:`run_job` owns the job record's life cycle and
-maps every outcome to a final status with a stable error code; the pipeline (imported lazily,
-so this module stays light) owns the work.  A job that is already final when its message
+records every outcome as a final status (``failures.job_failure`` picks status and code); the
+pipeline (imported lazily, so this module stays light) owns the work.  A job that is already final when its message
 arrives (cancelled while queued, or finished before a redelivery) is skipped.
 """
 
@@ -16,14 +16,14 @@ from typing import Any
 
 import redis
 from celery import Task
-from celery.exceptions import SoftTimeLimitExceeded, TimeLimitExceeded
 from pydantic import ValidationError
 
 from services.worker.celery_app import app
+from services.worker.failures import job_failure
 from shared.config import Settings, get_settings
-from shared.errors import CancelledError, InputError, PipelineError, StorageError
+from shared.errors import CancelledError, InputError, InvalidTaskPayloadError, StorageError
 from shared.jobs import TASK_NAME, JobStore, StoredArtifact
-from shared.schemas import ARTIFACT_MEDIA_TYPES, JobError, JobKind, JobStatus, TaskPayload
+from shared.schemas import ARTIFACT_MEDIA_TYPES, ErrorResponse, JobKind, JobStatus, TaskPayload
 from shared.storage import ArtifactStore, store_from_settings
 
 logger = logging.getLogger("marsprint.worker")
@@ -44,13 +44,7 @@ class JobTask(Task):  # type: ignore[misc]
         ``running`` until its record expired.  The task id is the job id.
         """
         settings = get_settings()
-        if isinstance(exc, TimeLimitExceeded):
-            error = JobError(
-                code="timeout",
-                detail=f"job killed at its hard time limit ({settings.job_time_limit_s + settings.job_kill_grace_s} s)",
-            )
-        else:
-            error = JobError(code="internal_error", detail="the worker could not complete the job")
+        error = job_failure(exc, settings=settings, job_id=task_id).error
         try:
             if JobStore.from_settings(settings).finish(task_id, JobStatus.failed, error=error):
                 logger.error("job %s: failed (%s) outside the task body: %r", task_id, error.code, exc)
@@ -118,8 +112,9 @@ def run_job(
     except ValidationError as exc:
         job_id = str(payload.get("job_id")) if isinstance(payload, dict) else "?"
         logger.error("job %s: malformed task payload: %s", job_id, exc)
-        jobs.finish(job_id, JobStatus.failed, error=JobError(code="invalid_payload", detail="malformed task payload"))
-        return {"job_id": job_id, "status": JobStatus.failed.value, "error": "invalid_payload"}
+        bad = job_failure(InvalidTaskPayloadError("malformed task payload"), settings=settings).error
+        jobs.finish(job_id, JobStatus.failed, error=bad)
+        return {"job_id": job_id, "status": JobStatus.failed.value, "error": bad.code}
     job_id = str(task.job_id)
     record = jobs.start(job_id, worker)
     if record is None:
@@ -135,30 +130,11 @@ def run_job(
             out_dir = Path(tmp) / "out"
             _run_pipeline(task, Path(tmp), out_dir, settings, store, hooks)
             artifacts = _publish(store, job_id, out_dir)
-        except StorageError as exc:
-            status, error = JobStatus.failed, JobError(code=exc.code, detail=exc.detail)
-            # A full or failing store: what this job managed to write only takes space from others.
-            _discard(store, job_id)
-        except CancelledError as exc:
-            status, error = JobStatus.cancelled, JobError(code=exc.code, detail=exc.detail)
-        except SoftTimeLimitExceeded:
-            status = JobStatus.failed
-            error = JobError(
-                code="timeout", detail=f"job exceeded its {settings.job_time_limit_s} s limit in stage {hooks.stage}"
-            )
-        except PipelineError as exc:
-            status, error = JobStatus.failed, JobError(code=exc.code, detail=exc.detail)
-        except ImportError as exc:
-            # A component this worker image lacks (e.g. rover sources, learned weights' runtime).
-            logger.exception("job %s: missing component", job_id)
-            status = JobStatus.failed
-            error = JobError(code="unavailable", detail=f"this worker cannot run the job: {exc.name or exc} is missing")
-        except Exception:
-            logger.exception("job %s: unexpected error in stage %s", job_id, hooks.stage)
-            status, error = (
-                JobStatus.failed,
-                JobError(code="internal_error", detail=f"unexpected error in stage {hooks.stage}"),
-            )
+        except Exception as exc:  # every outcome, time limits included, is mapped in failures.py
+            failure = job_failure(exc, settings=settings, stage=hooks.stage, job_id=job_id)
+            status, error = failure.status, failure.error
+            if failure.discard_outputs:
+                _discard(store, job_id)
     _finish_durably(jobs, job_id, status, error, artifacts)
     logger.info("job %s: %s%s", job_id, status.value, f" ({error.code})" if error else "")
     result = {"job_id": job_id, "status": status.value}
@@ -166,7 +142,7 @@ def run_job(
 
 
 def _finish_durably(
-    jobs: JobStore, job_id: str, status: JobStatus, error: JobError | None, artifacts: list[StoredArtifact] | None
+    jobs: JobStore, job_id: str, status: JobStatus, error: ErrorResponse | None, artifacts: list[StoredArtifact] | None
 ) -> None:
     # The result of minutes of work must survive a Redis restart: retry for a while; if Redis
     # stays away the error propagates, the message stays unacknowledged and is redelivered.

@@ -69,7 +69,7 @@ def test_redis_crash_with_append_only_file_loses_no_job(stack: Stack, figures: F
     wait_until(stack.base_url, ids[0], lambda j: j["status"] == "running")
     # SIGKILL: no shutdown save; only what the append-only file already holds survives.
     stack.redis.stop(signal.SIGKILL)
-    assert httpx.get(f"{stack.base_url}/v1/jobs/{ids[1]}", timeout=10).json()["code"] == "store_unavailable"
+    assert httpx.get(f"{stack.base_url}/v1/jobs/{ids[1]}", timeout=10).json()["code"] == "job_store_unavailable"
     time.sleep(1.0)
     stack.redis.start()
     ids.append(submit(stack.base_url, seed=45)["id"])  # the API's producer reconnects too
@@ -130,8 +130,8 @@ def test_time_limits_end_jobs_failed_timeout_and_the_worker_serves_on(stack: Sta
 
         after = wait_final(stack.base_url, submit(stack.base_url, seed=62)["id"])
         record(figures, "job past its soft / hard time limit, then a normal job", [soft_final, hard_final, after])
-        assert soft_final["status"] == "failed" and soft_final["error"]["code"] == "timeout", soft_final
-        assert hard_final["status"] == "failed" and hard_final["error"]["code"] == "timeout", hard_final
+        assert soft_final["status"] == "failed" and soft_final["error"]["code"] == "job_timeout", soft_final
+        assert hard_final["status"] == "failed" and hard_final["error"]["code"] == "job_timeout", hard_final
         assert "hard time limit" in hard_final["error"]["detail"]
         assert after["status"] == "succeeded" and worker.poll() is None, stack.log("limited")
     finally:
@@ -175,10 +175,10 @@ def test_full_or_read_only_store_fails_jobs_cleanly(stack: Stack, small_store: P
         expected="failed, succeeded",
         read_only_submit=refused.status_code,
     )
-    assert full["status"] == "failed" and full["error"]["code"] == "storage_error", full
+    assert full["status"] == "failed" and full["error"]["code"] == "artifact_store_error", full
     assert "space" in full["error"]["detail"]
     assert leftovers == []  # what the failed job managed to write was removed, freeing the space
     assert after["status"] == "succeeded" and stack.procs["worker"].poll() is None
     # Read-only: the API cannot store the inputs, answers 503 with the store's code, creates no job.
-    assert refused.status_code == 503 and refused.json()["code"] == "storage_error", refused.text
+    assert refused.status_code == 503 and refused.json()["code"] == "artifact_store_error", refused.text
     assert "Traceback" not in refused.text

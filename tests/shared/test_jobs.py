@@ -14,7 +14,7 @@ from shared.jobs import (
     celery_config,
     queue_for,
 )
-from shared.schemas import JobError, JobKind, JobOptions, JobStatus, TaskInputs
+from shared.schemas import ErrorResponse, JobKind, JobOptions, JobStatus, TaskInputs
 
 
 @pytest.fixture
@@ -71,7 +71,7 @@ def test_final_state_is_never_left(jobs):
     jobs.create(rec)
     jobs.start(rec.id, "w")
     assert jobs.finish(rec.id, JobStatus.succeeded, artifacts=[StoredArtifact(name="metrics.json", size_bytes=3)])
-    assert not jobs.finish(rec.id, JobStatus.failed, error=JobError(code="x", detail="y"))
+    assert not jobs.finish(rec.id, JobStatus.failed, error=ErrorResponse(code="x", detail="y"))
     assert jobs.start(rec.id, "w") is None
     assert not jobs.progress(rec.id, "stereo", 10)
     after = jobs.request_cancel(rec.id)
@@ -111,7 +111,7 @@ def test_cancel_running_job_sets_the_flag(jobs):
     after = jobs.request_cancel(rec.id)
     assert after.status is JobStatus.running and after.cancel_requested
     assert jobs.cancel_requested(rec.id)
-    assert jobs.finish(rec.id, JobStatus.cancelled, error=JobError(code="cancelled", detail="stopped"))
+    assert jobs.finish(rec.id, JobStatus.cancelled, error=ErrorResponse(code="cancelled", detail="stopped"))
 
 
 def test_cancel_unknown_job_returns_none(jobs):

@@ -152,9 +152,9 @@ def test_redelivery_of_a_running_job_runs_it_again(env, fake):
     ("exc", "code", "fragment"),
     [
         (NoTextureError("the pair carries too little texture"), "no_texture", "texture"),
-        (SoftTimeLimitExceeded(), "timeout", "stage completion"),
+        (SoftTimeLimitExceeded(), "job_timeout", "stage completion"),
         (RuntimeError("/secret/path exploded"), "internal_error", "unexpected error in stage completion"),
-        (ModuleNotFoundError("No module named 'rovers'", name="rovers"), "unavailable", "rovers"),
+        (ModuleNotFoundError("No module named 'rovers'", name="rovers"), "worker_component_missing", "rovers"),
     ],
 )
 def test_failures_end_failed_with_a_code(env, monkeypatch, exc, code, fragment):
@@ -175,14 +175,14 @@ def test_missing_inputs_fail_as_storage_errors(env, fake):
     job_id, payload = submit(jobs, store)
     store.delete_job(job_id)
     run_it(env, payload)
-    assert jobs.get(job_id).error_code == "artifact_not_found"
+    assert jobs.get(job_id).error_code == "artifact_missing"
 
 
 def test_malformed_payload_fails_the_job(env, fake):
     _, jobs, store = env
     job_id, payload = submit(jobs, store)
     payload["inputs"]["left"] = "../../etc/passwd"
-    assert run_it(env, payload)["error"] == "invalid_payload"
+    assert run_it(env, payload)["error"] == "invalid_task_payload"
     assert jobs.get(job_id).status is JobStatus.failed and fake.calls == []
 
 
@@ -260,7 +260,7 @@ def test_hard_time_limit_ends_the_job_failed_timeout(env, monkeypatch):
     monkeypatch.setattr(tasks, "get_settings", lambda: settings.model_copy(update={"redis_prefix": jobs.prefix}))
     tasks.reconstruct.on_failure(TimeLimitExceeded(1830.0), job_id, (payload,), {}, None)
     rec = jobs.get(job_id)
-    assert rec.status is JobStatus.failed and rec.error_code == "timeout" and "hard time limit" in rec.error_detail
+    assert rec.status is JobStatus.failed and rec.error_code == "job_timeout" and "hard time limit" in rec.error_detail
 
 
 def test_the_final_status_waits_out_a_redis_restart(env, fake, monkeypatch):
@@ -293,6 +293,6 @@ def test_a_full_store_fails_the_job_and_frees_what_it_wrote(env, fake, monkeypat
         return put_file(job, name, src)
 
     monkeypatch.setattr(store, "put_file", full)
-    assert run_it(env, payload) == {"job_id": job_id, "status": "failed", "error": "storage_error"}
+    assert run_it(env, payload) == {"job_id": job_id, "status": "failed", "error": "artifact_store_error"}
     assert "No space left" in jobs.get(job_id).error_detail
     assert not (store.root / job_id).exists()

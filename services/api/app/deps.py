@@ -13,8 +13,8 @@ from typing import Annotated
 
 from fastapi import Depends, Header, Request
 
-from services.api.app.errors import JobNotFoundError, QueueUnavailableError, UnauthorizedError
 from shared.config import Settings
+from shared.errors import JobNotFoundError, QueueUnavailableError, UnauthorizedError
 from shared.jobs import TASK_NAME, JobRecord, JobStore, celery_config
 from shared.schemas import TaskPayload
 from shared.storage import ArtifactStore, canonical_job_id

@@ -1,8 +1,10 @@
 """The one place errors become HTTP responses: ``{"code": ..., "detail": ...}``, never a traceback.
 
-Pipeline errors raised while validating a request (``shared.errors``) carry their own status and
-code; the API's own errors below do too.  Anything unexpected is logged with its traceback and
-answered with a bare ``internal_error``.
+Every error class lives in ``shared.errors`` with its code; :data:`HTTP_STATUS` below is the only
+table of the status each is answered with (a class without an entry takes its nearest base's).
+Framework refusals (routing, multipart parsing, validation) and a Redis outage are translated to
+the same family; anything unexpected is logged with its traceback and answered with a bare
+``internal_error``.  :func:`error_catalogue` lists every code for the OpenAPI document.
 """
 
 from __future__ import annotations
@@ -17,109 +19,126 @@ from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
-from shared.errors import PipelineError, validation_problems
+from shared.errors import (
+    ERROR_CODES,
+    ArtifactMissingError,
+    ArtifactNotProducedError,
+    CancelledError,
+    HttpError,
+    ImageFormatError,
+    ImageTooLargeError,
+    InternalError,
+    InvalidRequestError,
+    JobFinishedError,
+    JobNotFoundError,
+    JobNotSucceededError,
+    JobStoreUnavailableError,
+    JobTimeoutError,
+    MalformedRequestError,
+    MarsprintError,
+    MethodNotAllowedError,
+    NoStereoPartnerError,
+    PathNotFoundError,
+    PipelineError,
+    QueueUnavailableError,
+    QuotaExceededError,
+    SourceError,
+    SourceHostNotAllowedError,
+    SourceNotFoundError,
+    SourceTimeoutError,
+    StageError,
+    StorageError,
+    ThumbnailOnlyError,
+    UnauthorizedError,
+    UnknownArtifactError,
+    UnsupportedContentTypeError,
+    UploadTooLargeError,
+    validation_problems,
+)
 from shared.schemas import ErrorResponse
 
 logger = logging.getLogger("marsprint.api")
 
-
-class ApiError(Exception):
-    """An error the API answers on purpose, with a stable ``code`` and an HTTP status."""
-
-    code = "bad_request"
-    http_status = 400
-
-    def __init__(self, detail: str) -> None:
-        super().__init__(detail)
-        self.detail = detail
-
-
-class JobNotFoundError(ApiError):
-    """No job has that id (unknown, malformed, expired, or someone else's)."""
-
-    code = "job_not_found"
-    http_status = 404
-
-
-class UnknownArtifactError(ApiError):
-    """The name is not on the fixed artifact list."""
-
-    code = "unknown_artifact"
-    http_status = 404
-
-
-class ArtifactNotFoundError(ApiError):
-    """A valid artifact name the job did not produce (format not asked for)."""
-
-    code = "artifact_not_found"
-    http_status = 404
-
-
-class JobNotSucceededError(ApiError):
-    """Artifacts and metrics exist only once a job succeeded."""
-
-    code = "job_not_succeeded"
-    http_status = 409
-
-
-class JobFinishedError(ApiError):
-    """A final job cannot be cancelled."""
-
-    code = "job_finished"
-    http_status = 409
-
-
-class UploadTooLargeError(ApiError):
-    """The request body or one part exceeds its byte limit."""
-
-    code = "upload_too_large"
-    http_status = 413
-
-
-class UnsupportedContentTypeError(ApiError):
-    """The request body is neither multipart/form-data nor application/json."""
-
-    code = "unsupported_content_type"
-    http_status = 415
-
-
-class InvalidRequestError(ApiError):
-    """A field is missing, unknown or out of range."""
-
-    code = "invalid_request"
-    http_status = 422
-
-
-class UnauthorizedError(ApiError):
-    """An API key is required and none (or an unknown one) was sent."""
-
-    code = "unauthorized"
-    http_status = 401
-
-
-class QuotaExceededError(ApiError):
-    """The API key already has as many unfinished jobs as its quota allows."""
-
-    code = "quota_exceeded"
-    http_status = 429
-
-
-class QueueUnavailableError(ApiError):
-    """The broker did not accept the job."""
-
-    code = "queue_unavailable"
-    http_status = 503
-
-
-#: Codes for HTTP errors raised by Starlette itself (routing, multipart parsing).
-_HTTP_CODES = {
-    400: "bad_request",
-    401: "unauthorized",
-    404: "not_found",
-    405: "method_not_allowed",
-    413: "upload_too_large",
-    415: "unsupported_content_type",
+#: HTTP status of each error (subclasses inherit their base's unless listed).  Pipeline errors
+#: reach a response when raised while checking a request (an upload's images or calibration);
+#: the worker records the same codes on failed jobs (services/worker/failures.py).
+HTTP_STATUS: dict[type[MarsprintError], int] = {
+    MarsprintError: 500,
+    InternalError: 500,
+    # the pipeline's verdicts on the input: the request was well-formed but unusable
+    PipelineError: 422,
+    ImageFormatError: 415,
+    ImageTooLargeError: 413,
+    StageError: 500,
+    CancelledError: 409,
+    SourceError: 502,
+    SourceTimeoutError: 504,
+    SourceHostNotAllowedError: 400,
+    SourceNotFoundError: 404,
+    NoStereoPartnerError: 404,
+    ThumbnailOnlyError: 422,
+    # the job service
+    StorageError: 503,
+    ArtifactMissingError: 404,
+    JobStoreUnavailableError: 503,
+    QueueUnavailableError: 503,
+    JobTimeoutError: 504,
+    # requests
+    MalformedRequestError: 400,
+    UnauthorizedError: 401,
+    JobNotFoundError: 404,
+    UnknownArtifactError: 404,
+    ArtifactNotProducedError: 404,
+    PathNotFoundError: 404,
+    MethodNotAllowedError: 405,
+    JobNotSucceededError: 409,
+    JobFinishedError: 409,
+    UploadTooLargeError: 413,
+    UnsupportedContentTypeError: 415,
+    InvalidRequestError: 422,
+    QuotaExceededError: 429,
+    HttpError: 400,
 }
+
+#: Error classes for HTTP refusals raised by Starlette itself (routing, multipart parsing).
+_FRAMEWORK_ERRORS: dict[int, type[MarsprintError]] = {
+    400: MalformedRequestError,
+    401: UnauthorizedError,
+    404: PathNotFoundError,
+    405: MethodNotAllowedError,
+    413: UploadTooLargeError,
+    415: UnsupportedContentTypeError,
+}
+
+
+def http_status(error: type[MarsprintError]) -> int:
+    """Status an error class is answered with (its own entry, or its nearest base's)."""
+    for klass in error.__mro__:
+        if klass in HTTP_STATUS:
+            return HTTP_STATUS[klass]
+    raise TypeError(f"{error.__name__} is not a MarsprintError")
+
+
+def error_catalogue() -> list[dict[str, Any]]:
+    """Every error code, for the spec's ``x-error-codes``: status, meaning, old names."""
+    return [
+        {
+            "code": code,
+            "status": http_status(klass),
+            "description": (klass.__doc__ or "").strip().splitlines()[0],
+            "renamed_from": list(klass.renamed_from),
+        }
+        for code, klass in sorted(ERROR_CODES.items())
+    ]
+
+
+def renamed_codes() -> dict[str, list[str]]:
+    """Old code → the code(s) that replaced it (a split old code lists several)."""
+    renames: dict[str, list[str]] = {}
+    for code, klass in sorted(ERROR_CODES.items()):
+        for old in klass.renamed_from:
+            renames.setdefault(old, []).append(code)
+    return dict(sorted(renames.items()))
 
 
 def error_response(description: str) -> dict[str, Any]:
@@ -130,7 +149,7 @@ def error_response(description: str) -> dict[str, Any]:
     }
 
 
-#: Error responses every route may give, for the OpenAPI document.
+#: Error responses every job route may give, for the OpenAPI document.
 ERROR_RESPONSES: dict[int | str, dict[str, Any]] = {
     401: error_response("API keys are configured and the request carries none of them."),
     422: error_response("A field is missing, unknown or out of range."),
@@ -138,9 +157,16 @@ ERROR_RESPONSES: dict[int | str, dict[str, Any]] = {
 }
 
 
-def error_body(code: str, detail: str) -> dict[str, str]:
-    """Return the error JSON object."""
-    return ErrorResponse(code=code, detail=detail).model_dump()
+def error_body(error: type[MarsprintError], detail: str) -> dict[str, str]:
+    """Return the error JSON object for an error class and a detail."""
+    return ErrorResponse(code=error.code, detail=detail).model_dump()
+
+
+def _answer(error: type[MarsprintError], detail: str, headers: dict[str, str] | None = None) -> JSONResponse:
+    status = http_status(error)
+    if status == 401:
+        headers = {**(headers or {}), "WWW-Authenticate": "ApiKey"}
+    return JSONResponse(error_body(error, detail), status_code=status, headers=headers or None)
 
 
 def describe_validation_errors(errors: Any) -> str:
@@ -165,24 +191,17 @@ def documented_methods(app: FastAPI, path: str) -> list[str]:
 def install_error_handlers(app: FastAPI) -> None:
     """Register the handlers mapping every exception type to the one error shape."""
 
-    @app.exception_handler(ApiError)
-    async def _api_error(_: Request, exc: ApiError) -> JSONResponse:
-        headers = {"WWW-Authenticate": "ApiKey"} if exc.http_status == 401 else None
-        return JSONResponse(error_body(exc.code, exc.detail), status_code=exc.http_status, headers=headers)
-
-    @app.exception_handler(PipelineError)
-    async def _pipeline_error(_: Request, exc: PipelineError) -> JSONResponse:
-        return JSONResponse(error_body(exc.code, exc.detail), status_code=exc.http_status)
+    @app.exception_handler(MarsprintError)
+    async def _marsprint_error(_: Request, exc: MarsprintError) -> JSONResponse:
+        return _answer(type(exc), exc.detail)
 
     @app.exception_handler(RequestValidationError)
     async def _validation_error(_: Request, exc: RequestValidationError) -> JSONResponse:
-        return JSONResponse(
-            error_body(InvalidRequestError.code, describe_validation_errors(exc.errors())), status_code=422
-        )
+        return _answer(InvalidRequestError, describe_validation_errors(exc.errors()))
 
     @app.exception_handler(StarletteHTTPException)
     async def _http_error(request: Request, exc: StarletteHTTPException) -> JSONResponse:
-        code = _HTTP_CODES.get(exc.status_code, "http_error")
+        error = _FRAMEWORK_ERRORS.get(exc.status_code, HttpError)
         headers = dict(getattr(exc, "headers", None) or {})
         if exc.status_code == 405:
             # The web page's catch-all mount answers method mismatches on API paths too, naming
@@ -190,14 +209,16 @@ def install_error_handlers(app: FastAPI) -> None:
             allowed = documented_methods(app, request.url.path)
             if allowed:
                 headers["Allow"] = ", ".join(allowed)
-        return JSONResponse(error_body(code, str(exc.detail)), status_code=exc.status_code, headers=headers or None)
+        # The framework's own status stands (an unlisted one keeps its number under http_error).
+        body = error_body(error, str(exc.detail))
+        return JSONResponse(body, status_code=exc.status_code, headers=headers or None)
 
     @app.exception_handler(redis.RedisError)
-    async def _store_down(_: Request, exc: redis.RedisError) -> JSONResponse:
+    async def _job_store_down(_: Request, exc: redis.RedisError) -> JSONResponse:
         logger.warning("job store unavailable: %s", exc)
-        return JSONResponse(error_body("store_unavailable", "the job store is unreachable"), status_code=503)
+        return _answer(JobStoreUnavailableError, "the job store is unreachable")
 
     @app.exception_handler(Exception)
     async def _unexpected(request: Request, exc: Exception) -> JSONResponse:
         logger.exception("unhandled error on %s %s", request.method, request.url.path)
-        return JSONResponse(error_body("internal_error", "internal server error"), status_code=500)
+        return _answer(InternalError, "internal server error")

@@ -17,14 +17,14 @@ from fastapi.staticfiles import StaticFiles
 from pydantic.json_schema import models_json_schema
 
 from services.api.app.deps import JobQueue, Services
-from services.api.app.errors import install_error_handlers
-from services.api.app.routes import health, jobs
+from services.api.app.errors import error_catalogue, install_error_handlers, renamed_codes
+from services.api.app.routes import health, jobs, limits
 from shared.config import Settings, get_settings
 from shared.jobs import JobStore
 from shared.schemas import ErrorResponse, JobCreate, JobUpload
 from shared.storage import store_from_settings
 
-API_VERSION = "1.0.0"
+API_VERSION = "1.1.0"
 #: The web page and its vendored three.js modules, served at ``/``.
 STATIC_DIR = Path(__file__).resolve().parent.parent / "static"
 DESCRIPTION = """Turn a stereo image pair into a 3D-printable terrain model.
@@ -32,7 +32,17 @@ DESCRIPTION = """Turn a stereo image pair into a 3D-printable terrain model.
 Submit a pair with `POST /v1/jobs` (multipart `left`, `right`, optional `calibration`, options as
 fields) or name a rover pair with a JSON body; follow `GET /v1/jobs/{id}` or its `/events` stream;
 download `printable.stl` / `.obj` / `.3mf`, `metrics.json` and previews from `/artifacts/{name}`.
-Every error is `{"code": "...", "detail": "..."}` with a stable code.
+`GET /v1/limits` says what this deployment accepts (byte and pixel limits, option bounds and
+defaults, calibration keys, stage names).  Every error, and a failed job's `error`, is
+`{"code": "...", "detail": "..."}` with a stable code; the `ErrorResponse` schema lists every code
+under `x-error-codes` (HTTP status, meaning, old names).
+
+## Changelog
+
+**1.1.0**: `GET /v1/limits` added.  The job's `error` and HTTP errors share the one
+`ErrorResponse` schema (the `JobError` schema is gone; same fields).  Error codes renamed so each
+names one situation (old → new):
+
 """
 
 
@@ -58,12 +68,13 @@ def create_app(settings: Settings | None = None, services: Services | None = Non
     app = FastAPI(
         title="marsprint",
         version=API_VERSION,
-        description=DESCRIPTION,
+        description=DESCRIPTION + _renames_text(),
         separate_input_output_schemas=False,
         # Operation ids are the handler names: generated clients get create_job, read_job, ...
         generate_unique_id_function=lambda route: route.name,
         openapi_tags=[
             {"name": "jobs", "description": "Reconstruction jobs and their artifacts."},
+            {"name": "limits", "description": "What this deployment accepts."},
             {"name": "health", "description": "Probes for orchestrators."},
         ],
     )
@@ -79,11 +90,17 @@ def create_app(settings: Settings | None = None, services: Services | None = Non
             expose_headers=["Location"],
         )
     app.include_router(jobs.router)
+    app.include_router(limits.router)
     app.include_router(health.router)
     # The web page (services/api/static/); mounted last so /v1, /healthz and /docs win.
     app.mount("/", StaticFiles(directory=STATIC_DIR, html=True), name="web")
     app.openapi = lambda: _openapi(app)  # type: ignore[method-assign]
     return app
+
+
+def _renames_text() -> str:
+    lines = [f"- `{old}` → {' or '.join(f'`{new}`' for new in news)}" for old, news in renamed_codes().items()]
+    return "\n".join(lines) + "\n\n**1.0.0**: first release.\n"
 
 
 def _without_null(model: dict[str, Any]) -> None:
@@ -119,5 +136,7 @@ def _openapi(app: FastAPI) -> dict[str, Any]:
     for name, definition in extra.get("$defs", {}).items():
         components.setdefault(name, definition)
     _without_null(components["JobUpload"])
+    # Every code a response or a failed job can carry, with its status and its old names.
+    components["ErrorResponse"]["x-error-codes"] = error_catalogue()
     app.openapi_schema = schema
     return schema

@@ -22,9 +22,16 @@ from starlette.datastructures import UploadFile
 from starlette.requests import Request
 from starlette.types import Message
 
-from services.api.app.errors import InvalidRequestError, UploadTooLargeError, describe_validation_errors
+from services.api.app.errors import describe_validation_errors
 from shared.config import Settings
-from shared.errors import CalibrationError, ImageFormatError, ImageSizeMismatchError, ImageTooLargeError
+from shared.errors import (
+    CalibrationError,
+    ImageFormatError,
+    ImageSizeMismatchError,
+    ImageTooLargeError,
+    InvalidRequestError,
+    UploadTooLargeError,
+)
 from shared.schemas import Calibration, JobCreate, JobOptions
 
 #: Magic numbers of the accepted image kinds → stored extension.

@@ -7,9 +7,9 @@ import pytest
 from kombu.exceptions import OperationalError
 
 from services.api.app.deps import JobQueue
-from services.api.app.errors import QueueUnavailableError
+from shared.errors import QueueUnavailableError
 from shared.jobs import StoredArtifact
-from shared.schemas import JobError, JobKind, JobOptions, JobStatus, TaskInputs, TaskPayload
+from shared.schemas import ErrorResponse, JobKind, JobOptions, JobStatus, TaskInputs, TaskPayload
 from tests.api.conftest import make_client
 from tests.utils.images import png_header
 from tests.utils.stereo import calibration, encode, make_pair, pair_bytes
@@ -272,7 +272,7 @@ def test_artifacts_are_served_with_media_types(client, services, pair):
     assert resp.status_code == 200 and resp.headers["content-type"] == "model/stl"
     assert resp.content.startswith(b"solid t")
     assert client.get(f"/v1/jobs/{job_id}/metrics").json() == {"schema_version": 1}
-    assert_error(client.get(f"/v1/jobs/{job_id}/artifacts/printable.obj"), 404, "artifact_not_found")
+    assert_error(client.get(f"/v1/jobs/{job_id}/artifacts/printable.obj"), 404, "artifact_not_produced")
     assert_error(client.get(f"/v1/jobs/{job_id}/artifacts/secret.txt"), 404, "unknown_artifact")
     assert_error(client.get(f"/v1/jobs/{job_id}/artifacts/left.png"), 404, "unknown_artifact")
 
@@ -315,7 +315,7 @@ def test_events_follow_progress_to_the_final_state(client, services, pair):
         time.sleep(0.2)
         services.jobs.progress(job_id, "stereo", 40.0)
         time.sleep(0.2)
-        services.jobs.finish(job_id, JobStatus.failed, error=JobError(code="no_texture", detail="flat"))
+        services.jobs.finish(job_id, JobStatus.failed, error=ErrorResponse(code="no_texture", detail="flat"))
 
     thread = threading.Thread(target=work)
     thread.start()
@@ -373,7 +373,7 @@ def test_store_down_is_503(client, services, monkeypatch):
         raise redis.ConnectionError("refused")
 
     monkeypatch.setattr(services.jobs, "get", down)
-    assert_error(client.get(f"/v1/jobs/{uuid.uuid4()}"), 503, "store_unavailable")
+    assert_error(client.get(f"/v1/jobs/{uuid.uuid4()}"), 503, "job_store_unavailable")
 
 
 def test_unknown_route_and_method_use_the_error_shape(client):

@@ -12,22 +12,22 @@ from fastapi.responses import FileResponse, StreamingResponse
 from fastapi.sse import EventSourceResponse, ServerSentEvent
 
 from services.api.app.deps import JobDep, JobsDep, OwnerDep, QueueDep, SettingsDep, StoreDep
-from services.api.app.errors import (
-    ERROR_RESPONSES,
-    ArtifactNotFoundError,
+from services.api.app.errors import ERROR_RESPONSES, error_response
+from services.api.app.uploads import read_rover_request, read_upload
+from shared.errors import (
+    ArtifactNotProducedError,
     JobFinishedError,
+    JobNotFoundError,
     JobNotSucceededError,
+    QueueUnavailableError,
     QuotaExceededError,
     UnknownArtifactError,
     UnsupportedContentTypeError,
-    error_response,
 )
-from services.api.app.uploads import read_rover_request, read_upload
-from shared.errors import StorageError
 from shared.jobs import JOB_PATH, JobRecord, JobStore, queue_for
 from shared.schemas import (
     ARTIFACT_MEDIA_TYPES,
-    JobError,
+    ErrorResponse,
     JobKind,
     JobPublic,
     JobsPage,
@@ -143,9 +143,8 @@ def _enqueue(jobs: JobStore, queue: QueueDep, record: JobRecord, payload: TaskPa
     try:
         queue.send(payload, record.queue)
     except Exception:
-        jobs.finish(
-            record.id, JobStatus.failed, error=JobError(code="queue_unavailable", detail="the job was not queued")
-        )
+        error = ErrorResponse(code=QueueUnavailableError.code, detail="the job was not queued")
+        jobs.finish(record.id, JobStatus.failed, error=error)
         raise
 
 
@@ -214,7 +213,8 @@ async def stream_job_events(job: JobDep, jobs: JobsDep, settings: SettingsDep) -
                 return
         await asyncio.sleep(settings.sse_poll_s)
         record = await asyncio.to_thread(jobs.get, job.id)
-    yield ServerSentEvent(data={"code": "job_not_found", "detail": "the job expired"}, event="gone")
+    gone = ErrorResponse(code=JobNotFoundError.code, detail="the job expired")
+    yield ServerSentEvent(data=gone.model_dump(), event="gone")
 
 
 def _published(job: JobRecord, name: str) -> None:
@@ -223,7 +223,7 @@ def _published(job: JobRecord, name: str) -> None:
     if job.status is not JobStatus.succeeded:
         raise JobNotSucceededError(f"job {job.id} is {job.status.value}; artifacts appear when it succeeds")
     if name not in {a.name for a in job.artifacts}:
-        raise ArtifactNotFoundError(f"job {job.id} did not produce {name} (see its options.formats)")
+        raise ArtifactNotProducedError(f"job {job.id} did not produce {name} (see its options.formats)")
 
 
 @router.get(
@@ -241,8 +241,9 @@ def _published(job: JobRecord, name: str) -> None:
                 for mt in sorted(set(ARTIFACT_MEDIA_TYPES.values()) - {"application/json"})
             },
         },
-        404: error_response("Unknown job or artifact name, or not produced."),
+        404: error_response("Unknown job or artifact name, not produced, or missing from the store."),
         409: error_response("The job has not succeeded."),
+        503: error_response("The artifact store cannot be read."),
     },
 )
 def read_artifact(job: JobDep, name: str, store: StoreDep) -> Response:
@@ -287,8 +288,6 @@ def read_artifact(job: JobDep, name: str, store: StoreDep) -> Response:
 def read_metrics(job: JobDep, store: StoreDep) -> Response:
     """Return the job's metrics report as JSON."""
     _published(job, "metrics.json")
-    try:
-        data = store.read_bytes(job.id, "metrics.json")
-    except StorageError as exc:
-        raise ArtifactNotFoundError(f"metrics of job {job.id} are not readable: {exc.detail}") from None
+    # A store that lost the file answers artifact_missing (404), a failing one artifact_store_error (503).
+    data = store.read_bytes(job.id, "metrics.json")
     return Response(content=data, media_type="application/json")
