@@ -253,7 +253,7 @@ What bridges the gaps: Celery redelivers a job whose worker died only after the 
 `visibility_timeout` (3600 s in production, above the longest job, so a slow job is never
 delivered twice); a redelivered job that already finished is skipped by the job store's
 compare-and-set; a job the hard time limit kills (Celery then acknowledges it) is marked
-`failed: timeout` by the task's failure handler; a worker whose Redis restarts retries the final
+`failed: job_timeout` by the task's failure handler; a worker whose Redis restarts retries the final
 status for 30 s.
 
 ## The faults, one by one
@@ -261,18 +261,18 @@ status for 30 s.
 - **Worker SIGKILLed mid-job** (tests/e2e/test_faults.py): a new worker re-runs it after the
   visibility timeout; it succeeds with attempts = 2.
 - **Redis SIGKILLed and restarted** with `--appendonly yes --appendfsync always` on a data
-  directory, four jobs queued and one running: the API answers 503 `store_unavailable` while Redis
+  directory, four jobs queued and one running: the API answers 503 `job_store_unavailable` while Redis
   is down, then every job (and one submitted after the restart) succeeds.
 - **API SIGKILLed and restarted** while a job runs: the running job finishes, the finished job's
   record and artifacts are served unchanged by the new process.
 - **Time limits**: a stopped pool process stands for work stuck past its limit (a native call that
-  ignores signals, swapping).  Resumed after the soft limit, the job ends `failed: timeout`; left
-  stopped, the worker kills it at the hard limit and the job still ends `failed: timeout` (before
+  ignores signals, swapping).  Resumed after the soft limit, the job ends `failed: job_timeout`; left
+  stopped, the worker kills it at the hard limit and the job still ends `failed: job_timeout` (before
   this suite it stayed `running` until its record expired).  The same worker then runs a normal
   job to `succeeded`.
 - **Artifact store full or unwritable**: the stack's artifact directory is remounted as a 256 KiB
-  tmpfs (room for the inputs, not the meshes): the job ends `failed: storage_error` ("No space
-  left on device") and what it wrote is removed; read-only, the API answers 503 `storage_error`
+  tmpfs (room for the inputs, not the meshes): the job ends `failed: artifact_store_error` ("No space
+  left on device") and what it wrote is removed; read-only, the API answers 503 `artifact_store_error`
   and creates no job; given space again, the same worker's next job succeeds.  This needs root
   (a tmpfs mount); without it the test is skipped with that reason.  Permission bits cannot stand
   in, because root (CI here) ignores them.

@@ -64,7 +64,9 @@ class Settings(BaseSettings):
     )
 
     # --- service --------------------------------------------------------------------------
-    redis_url: str = Field(default="redis://127.0.0.1:6379/0", description="Broker, result backend, job store.")
+    redis_url: str = Field(
+        default="redis://127.0.0.1:6379/0", description="Celery broker and job store (Celery keeps no results)."
+    )
     artifact_dir: Path = Field(default=Path("var/artifacts"), description="Local artifact store root.")
     api_host: str = Field(default="127.0.0.1")
     api_port: int = Field(default=8000, gt=0, lt=65536)
@@ -79,7 +81,7 @@ class Settings(BaseSettings):
     job_time_limit_s: int = Field(
         default=1800,
         gt=0,
-        description="Soft time limit of one job: it then ends failed with code `timeout`; the hard kill "
+        description="Soft time limit of one job: it then ends failed with code `job_timeout`; the hard kill "
         "follows `job_kill_grace_s` later.",
     )
     job_kill_grace_s: int = Field(default=30, ge=1, description="Seconds between the soft limit and the hard kill.")

@@ -30,7 +30,7 @@ app.config_from_object(celery_config(settings))
 
 
 class Heartbeat:
-    """A daemon thread refreshing ``<prefix>:worker:<name>`` until stopped.
+    """A daemon thread refreshing this worker's entry in ``<prefix>:workers`` until stopped.
 
     Parameters
     ----------

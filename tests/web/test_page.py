@@ -31,7 +31,9 @@ from selenium.webdriver.common.by import By
 from selenium.webdriver.common.keys import Keys
 
 from shared.schemas import (
+    JOB_STAGES,
     STUDY_CALIBRATION,
+    Calibration,
     CompletionMethod,
     JobOptions,
     OutputFormat,
@@ -113,35 +115,48 @@ def _bounds(field: str) -> tuple[float, float]:
     return float(lo), float(hi)
 
 
-@pytest.mark.parametrize("field", ["print_size_mm", "base_thickness_mm", "vertical_exaggeration"])
-def test_number_fields_match_job_options(page: _Form, field: str) -> None:
+NUMBER_FIELDS = ["print_size_mm", "base_thickness_mm", "vertical_exaggeration"]
+
+
+@pytest.mark.parametrize("field", NUMBER_FIELDS)
+def test_number_fields_are_job_options_without_copied_bounds(page: _Form, field: str) -> None:
+    # Bounds and defaults come from GET /v1/limits at load time (checked in the browser below).
     el = page.inputs[field]
-    assert float(el["value"] or "nan") == getattr(JobOptions(), field)
-    assert (float(el["min"] or "nan"), float(el["max"] or "nan")) == _bounds(field)
-    assert field in page.labels_for
+    assert field in JobOptions.model_fields and field in page.labels_for
+    assert el["type"] == "number" and not {"value", "min", "max"} & set(el)
 
 
 @pytest.mark.parametrize(
-    ("select", "enum", "default"),
+    ("select", "enum"),
     [
-        ("stereo", StereoMethod, JobOptions().stereo),
-        ("completion", CompletionMethod, JobOptions().completion),
-        ("print_mode", PrintMode, JobOptions().print_mode),
-        ("mission", RoverMission, RoverMission.msl),
-        ("camera", RoverCamera, RoverCamera.navcam),
+        ("stereo", StereoMethod),
+        ("completion", CompletionMethod),
+        ("print_mode", PrintMode),
+        ("mission", RoverMission),
+        ("camera", RoverCamera),
     ],
 )
-def test_selects_offer_every_enum_value(page: _Form, select: str, enum: Any, default: Any) -> None:
+def test_selects_label_every_enum_value(page: _Form, select: str, enum: Any) -> None:
     options = page.selects[select]
     assert sorted(o["value"] or "" for o in options) == sorted(m.value for m in enum)
-    assert [o["value"] for o in options if "selected" in o] == [default.value]
+    assert not [o for o in options if "selected" in o], "the default comes from /v1/limits"
     assert select in page.labels_for
 
 
 def test_format_checkboxes_match_output_formats(page: _Form) -> None:
     boxes = page.checkboxes["formats"]
     assert sorted(b["value"] or "" for b in boxes) == sorted(f.value for f in OutputFormat)
-    assert sorted(b["value"] or "" for b in boxes if "checked" in b) == sorted(f.value for f in JobOptions().formats)
+    assert not [b for b in boxes if "checked" in b], "the default comes from /v1/limits"
+
+
+def test_the_scripts_copy_no_limits_stages_or_calibration_keys() -> None:
+    scripts = "\n".join(path.read_text(encoding="utf-8") for path in STATIC.glob("*.js"))
+    assert "GET /v1/limits" in scripts or "/v1/limits" in scripts
+    stage_list = ", ".join(f"'{s}'" for s in JOB_STAGES[:3])
+    for copy in (stage_list, "'baseline_m', 'width'", "16_000_000", "50 * 1024", "64 * 1024"):
+        assert copy not in scripts, copy
+    html = (STATIC / "index.html").read_text(encoding="utf-8")
+    assert "baseline_m" not in html and "50 MiB" not in html and 'accept="image' not in html
 
 
 def test_vendored_three_matches_the_pin() -> None:
@@ -179,8 +194,12 @@ def test_every_module_import_resolves_to_a_vendored_file(page: _Form) -> None:
             r"""(?m)^\s*(?:import|export)\b[^'"]*?from\s*['"]([^'"]+)['"]""", module.read_text()
         ):
             pending.append(_resolve(specifier, imports, module))
-    # app.js, three.module.js, three.core.js, OBJLoader, STLLoader, OrbitControls
-    assert len(seen) == 6
+    # app.js and its modules (api, dom, form, job, viewer); three.module.js, three.core.js,
+    # OBJLoader, STLLoader, OrbitControls
+    assert {m.name for m in seen if m.parent == STATIC.resolve()} == {
+        "app.js", "api.js", "dom.js", "form.js", "job.js", "viewer.js"
+    }
+    assert len(seen) == 11
 
 
 def test_page_is_served_at_root_without_shadowing_the_api() -> None:
@@ -520,3 +539,52 @@ def test_rover_request_is_sent_as_json(browser: Any, live_api: str) -> None:
     assert job["source"] == {"mission": "m2020", "sol": 120, "sclk": "0398373245.5", "camera": "hazcam_front"}
     assert job["options"]["print_size_mm"] == 80.0
     assert job["error"]["code"] in _text(browser, "job-error")
+
+
+#: Wraps fetch() before the page's scripts run so /v1/limits describes a stricter deployment.
+_STRICTER_LIMITS = """
+const realFetch = window.fetch;
+window.fetch = async (input, init) => {
+  const res = await realFetch(input, init);
+  if (!String(input).endsWith('/v1/limits')) return res;
+  const body = await res.json();
+  body.upload.max_upload_bytes = 1000;
+  body.options.print_size_mm.maximum = 500;
+  body.options.print_size_mm.default = 90;
+  return new Response(JSON.stringify(body), { status: 200, headers: { 'Content-Type': 'application/json' } });
+};
+"""
+
+
+@pytest.mark.e2e
+def test_the_form_takes_its_limits_from_the_api(browser: Any, live_api: str, tmp_path: Path) -> None:
+    from selenium.webdriver.support.ui import Select
+
+    _open(browser, live_api)
+    defaults = JobOptions()
+    for field in NUMBER_FIELDS:
+        el = browser.find_element(By.ID, field)
+        assert (float(el.get_attribute("min")), float(el.get_attribute("max"))) == _bounds(field)
+        assert float(el.get_attribute("value")) == getattr(defaults, field)
+    for select in ("stereo", "completion", "print_mode"):
+        chosen = Select(browser.find_element(By.ID, select)).first_selected_option.get_attribute("value")
+        assert chosen == getattr(defaults, select).value
+    checked = browser.find_elements(By.CSS_SELECTOR, 'input[name="formats"]:checked')
+    assert sorted(b.get_attribute("value") for b in checked) == sorted(f.value for f in defaults.formats)
+    required = [name for name, f in Calibration.model_fields.items() if f.is_required()]
+    assert _text(browser, "calibration-keys") == ", ".join(required)
+    assert "50.0 MiB" in _text(browser, "left-hint") and "16 megapixels" in _text(browser, "left-hint")
+
+    # A deployment with other limits: the page follows what the API says, copying nothing.
+    ident = browser.execute_cdp_cmd("Page.addScriptToEvaluateOnNewDocument", {"source": _STRICTER_LIMITS})
+    try:
+        before = _jobs_total(live_api)
+        _submit(browser, live_api, *_mismatched_pair(tmp_path, "png"))
+        message = _wait("the left image's message", lambda: _text(browser, "left-error"))
+        assert "the limit is 1000 B" in message, message
+        size = browser.find_element(By.ID, "print_size_mm")
+        assert size.get_attribute("max") == "500" and size.get_attribute("value") == "90"
+        assert "1000 B" in _text(browser, "left-hint")
+        assert _jobs_total(live_api) == before
+    finally:
+        browser.execute_cdp_cmd("Page.removeScriptToEvaluateOnNewDocument", {"identifier": ident["identifier"]})
