@@ -48,8 +48,9 @@ def test_every_job_route_needs_a_key_when_keys_are_configured(keyed: TestClient,
         for method in item:
             start = time.perf_counter()
             resp = keyed.request(method.upper(), path, headers={"X-API-Key": "not-a-key"})
-            if template in ("/healthz", "/readyz"):
-                assert resp.status_code != 401  # probes stay open for orchestrators
+            if template in ("/healthz", "/readyz", "/v1/limits"):
+                # Probes stay open for orchestrators; the limits are what the page shows before a key is typed.
+                assert resp.status_code != 401
                 continue
             figures.status("security", resp.status_code, time.perf_counter() - start)
             assert resp.status_code == 401 and resp.json()["code"] == "unauthorized", (method, path)
