@@ -35,7 +35,8 @@ download `printable.stl` / `.obj` / `.3mf`, `metrics.json` and previews from `/a
 `GET /v1/limits` says what this deployment accepts (byte and pixel limits, option bounds and
 defaults, calibration keys, stage names).  Every error, and a failed job's `error`, is
 `{"code": "...", "detail": "..."}` with a stable code; the `ErrorResponse` schema lists every code
-under `x-error-codes` (HTTP status, meaning, old names).
+under `x-error-codes`: its meaning, its old names, and the HTTP status a request meeting it gets
+(codes such as `job_timeout` or `no_texture` usually appear as a failed job's `error`).
 
 ## Changelog
 
