@@ -21,7 +21,7 @@ import schemathesis
 from fastapi import FastAPI
 from hypothesis import HealthCheck, settings
 from schemathesis.generation.meta import TestPhase
-from schemathesis.specs.openapi.checks import positive_data_acceptance
+from schemathesis.specs.openapi.checks import negative_data_rejection, positive_data_acceptance
 from schemathesis.transport.serialization import Binary
 
 from services.api.app.deps import JobQueue, Services
@@ -112,7 +112,20 @@ def test_the_api_conforms_to_its_document(case: Any, app: FastAPI, figures: Figu
         # every check but "schema-valid data is accepted" applies to them; the fuzzing phase
         # checks that one too.
         excluded.append(positive_data_acceptance)
+    if _empty_multipart_list(case):
+        # A multipart form cannot carry an empty list: a field "mutated" to [] is sent as no part
+        # at all, which is the valid request that omits it, so acceptance is the right answer.
+        excluded.append(negative_data_rejection)
     case.validate_response(response, excluded_checks=excluded)
+
+
+def _empty_multipart_list(case: Any) -> bool:
+    body = case.body
+    return (
+        case.media_type == "multipart/form-data"
+        and isinstance(body, dict)
+        and any(value == [] for value in body.values())
+    )
 
 
 def _fuzzed(case: Any) -> bool:
