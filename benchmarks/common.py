@@ -476,7 +476,7 @@ def study_raw_pair(pair: Pair) -> tuple[np.ndarray, np.ndarray, Calibration]:
     """
     import cv2
 
-    from services.worker.pipeline.inputs import to_grey
+    from services.worker.pipeline.geometry.image import to_grey
 
     left, right = load_raw(pair)
     size = (STUDY_CALIBRATION.width, STUDY_CALIBRATION.height)
@@ -523,7 +523,7 @@ def rectified_pair(pair: Pair, width: int = WORK_WIDTH) -> RectifiedWork:
     """
     import cv2
 
-    from services.worker.pipeline.inputs import to_grey
+    from services.worker.pipeline.geometry.image import to_grey
 
     if pair.scene is not None:
         scene = pair.scene
@@ -545,7 +545,7 @@ def rectified_pair(pair: Pair, width: int = WORK_WIDTH) -> RectifiedWork:
 
 
 def _cached_rectification(pair: Pair) -> tuple[np.ndarray, np.ndarray, Calibration, dict[str, Any]]:
-    from services.worker.pipeline.inputs import to_grey
+    from services.worker.pipeline.geometry.image import to_grey
 
     assert pair.folder is not None
     params = DEFAULT_PARAMS.rectify

@@ -28,7 +28,8 @@ from typing import Any
 import numpy as np
 
 from services.worker.pipeline.camera import CameraModel, load_camera_model
-from services.worker.pipeline.inputs import load_image, to_grey
+from services.worker.pipeline.geometry.image import to_grey
+from services.worker.pipeline.inputs import load_image
 from services.worker.pipeline.params import DEFAULT_PARAMS, StereoParams
 from services.worker.pipeline.rectify import RectifiedPair, rectify_pair, vertical_residuals
 from services.worker.pipeline.stereo import compute_disparity

@@ -11,14 +11,13 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from services.worker.pipeline.inputs import load_calibration, load_image, prepare_pair, to_grey
+from services.worker.pipeline.inputs import load_calibration, load_image, prepare_pair
 from services.worker.pipeline.params import DEFAULT_PARAMS
 from shared.errors import (
     CalibrationError,
     ImageFormatError,
     ImageSizeMismatchError,
     ImageTooLargeError,
-    InputShapeError,
     NoTextureError,
 )
 from shared.schemas import Calibration
@@ -147,28 +146,6 @@ def test_unaccepted_format_and_missing_file(tmp_path: Path) -> None:
         load_image(_pil_bytes(Image.fromarray(_rng_image((8, 8))), "GIF"), name="a.gif", max_pixels=LIMIT)
     with pytest.raises(ImageFormatError, match="nope.png"):
         load_image(tmp_path / "nope.png", name="nope.png", max_pixels=LIMIT)
-
-
-# --- to_grey ---------------------------------------------------------------------------------
-
-
-def test_to_grey_scales_by_bit_depth_and_uses_rec601() -> None:
-    assert np.allclose(to_grey(np.array([[0, 255]], np.uint8)), [[0.0, 1.0]])
-    assert np.allclose(to_grey(np.array([[0, 65535]], np.uint16)), [[0.0, 1.0]])
-    rgb = np.zeros((1, 3, 3), np.uint8)
-    rgb[0, 0, 0], rgb[0, 1, 1], rgb[0, 2, 2] = 255, 255, 255
-    grey = to_grey(rgb)
-    assert grey.dtype == np.float32 and grey.shape == (1, 3)
-    assert np.allclose(grey[0], [0.299, 0.587, 0.114], atol=1e-6)
-
-
-def test_to_grey_rejects_other_shapes_and_dtypes() -> None:
-    with pytest.raises(InputShapeError):
-        to_grey(np.zeros((4, 4, 4), np.uint8))
-    with pytest.raises(InputShapeError):
-        to_grey(np.zeros((4,), np.uint8))
-    with pytest.raises(InputShapeError):
-        to_grey(np.zeros((4, 4), np.int32))
 
 
 # --- load_calibration ------------------------------------------------------------------------

@@ -2,24 +2,22 @@
 
 from __future__ import annotations
 
-from typing import Any
-
 import numpy as np
 import pytest
 import trimesh
 
 from services.worker.pipeline import printable
+from services.worker.pipeline.geometry.verdict import check_printable
 from services.worker.pipeline.params import DEFAULT_PARAMS
 from services.worker.pipeline.printable import (
-    check_printable,
     ground_frame,
     heightfield_solid,
     make_printable,
-    rasterize_top,
 )
 from services.worker.pipeline.types import Mesh
 from shared.errors import DegenerateGeometryError, InputError, NotPrintableError
 from shared.schemas import PrintMode
+from tests.utils.meshes import assert_printable
 
 PARAMS = DEFAULT_PARAMS.printing
 TILT = np.radians(30.0)
@@ -77,14 +75,6 @@ def fragments(seed: int = 0) -> Mesh:
     n = sheet.n_vertices
     faces_all = np.concatenate([kept, [[n, n + 1, n + 2]]])
     return Mesh(vertices, faces_all, np.ones(len(vertices), dtype=bool))
-
-
-def assert_printable(report: dict[str, Any]) -> None:
-    assert report["watertight"] and report["trimesh_watertight"]
-    assert report["manifold_status"] == "NoError"
-    assert report["winding_consistent"]
-    assert report["components"] == 1
-    assert report["volume_mm3"] > 0
 
 
 # ---------------------------------------------------------------------------- solid route
@@ -257,35 +247,6 @@ def test_heightfield_solid_volume_is_exact():
 def test_heightfield_solid_rejects_heights_at_the_base():
     with pytest.raises(DegenerateGeometryError, match="above the base"):
         heightfield_solid(np.zeros((3, 3)), 1.0)
-
-
-def test_rasterize_top_interpolates_planes_exactly_and_keeps_the_top_layer():
-    # Two triangles of the plane z = 1 + 0.3 x - 0.2 y over [0, 10]², and a copy 5 below.
-    xy = np.array([[0, 0], [10, 0], [0, 10], [10, 10]], dtype=float)
-    upper = np.column_stack([xy, 1 + 0.3 * xy[:, 0] - 0.2 * xy[:, 1]])
-    faces = np.array([[0, 1, 3], [0, 3, 2]])
-    points = np.concatenate([upper, upper - [0, 0, 5.0]])
-    heights, face_index, weights = rasterize_top(
-        points, np.concatenate([faces, faces + 4]), np.zeros(2), 1.0, (12, 12)
-    )
-    ii, jj = np.mgrid[0:11, 0:11]
-    assert heights[:11, :11] == pytest.approx(1 + 0.3 * jj - 0.2 * ii)
-    assert np.isnan(heights[11]).all() and (face_index[:, 11] == -1).all()
-    assert (face_index[:11, :11] < 2).all()  # the lower copy never wins
-    assert weights[:11, :11].sum(axis=2) == pytest.approx(np.ones((11, 11)))
-    assert (weights[:11, :11] >= -1e-9).all()
-
-
-def test_check_printable_accepts_a_box_and_rejects_an_open_box():
-    box = trimesh.creation.box(extents=(10.0, 20.0, 5.0))
-    report = check_printable(np.asarray(box.vertices), np.asarray(box.faces, dtype=np.int64))
-    assert_printable(report)
-    assert report["volume_mm3"] == pytest.approx(1000.0)
-    assert report["bbox_mm"] == pytest.approx([10.0, 20.0, 5.0])
-    assert report["euler_number"] == 2
-    open_box = check_printable(np.asarray(box.vertices), np.asarray(box.faces[:-1], dtype=np.int64))
-    assert not open_box["watertight"]
-    assert open_box["manifold_status"] != "NoError"
 
 
 def test_a_broken_result_raises_not_printable(monkeypatch):

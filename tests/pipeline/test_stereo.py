@@ -11,7 +11,7 @@ import pytest
 from PIL import Image
 from scipy import ndimage
 
-from services.worker.pipeline.inputs import to_grey
+from services.worker.pipeline.geometry.image import to_grey
 from services.worker.pipeline.metrics.stereo import middlebury_metrics
 from services.worker.pipeline.params import DEFAULT_PARAMS
 from services.worker.pipeline.stereo import (
@@ -21,8 +21,6 @@ from services.worker.pipeline.stereo import (
     fill_small_gaps,
     left_right_consistency,
     masked_median,
-    nearest_along_row,
-    row_neighbours,
     write_disparity_png,
 )
 from shared.errors import InputShapeError
@@ -248,13 +246,6 @@ def test_cv2_colormap_is_available() -> None:
     assert hasattr(cv2, "COLORMAP_TURBO")
 
 
-def test_row_neighbours() -> None:
-    valid = np.array([[False, True, False, False, True, False]])
-    left_idx, right_idx = row_neighbours(valid)
-    assert left_idx.tolist() == [[-1, 1, 1, 1, 4, 4]]
-    assert right_idx.tolist() == [[1, 1, 4, 4, 4, 6]]
-
-
 def test_masked_median_removes_outliers_and_keeps_invalid() -> None:
     d = np.full((9, 9), 10.0, np.float32)
     d[4, 4] = 30.0  # an isolated spike
@@ -265,11 +256,3 @@ def test_masked_median_removes_outliers_and_keeps_invalid() -> None:
     # next to the invalid band the placeholder is the row's nearest value, not a zero
     assert (out[:, 2] == 10.0).all()
     assert np.isnan(masked_median(np.full((4, 4), np.nan, np.float32), 3)).all()
-
-
-def test_nearest_along_row_prefers_left_on_ties() -> None:
-    values = np.array([[1.0, 0.0, 0.0, 4.0, 0.0], [0.0, 0.0, 0.0, 0.0, 0.0]])
-    valid = np.array([[True, False, False, True, False], [False] * 5])
-    out = nearest_along_row(values, valid)
-    assert out[0].tolist() == [1.0, 1.0, 4.0, 4.0, 4.0]
-    assert np.isnan(out[1]).all()

@@ -18,23 +18,19 @@ import numpy as np
 import numpy.typing as npt
 
 from services.worker.pipeline.checks import check_shape
+from services.worker.pipeline.geometry.image import to_grey
 from services.worker.pipeline.params import InputParams
 from shared.errors import (
     CalibrationError,
     ImageFormatError,
     ImageSizeMismatchError,
     ImageTooLargeError,
-    InputShapeError,
     NoTextureError,
 )
 from shared.schemas import Calibration
 
 #: Pillow format names accepted (MPO is the multi-picture JPEG many cameras write).
 ACCEPTED_FORMATS = frozenset({"PNG", "JPEG", "MPO", "TIFF"})
-
-#: Rec. 601 luma weights — the same as Pillow's "L" and OpenCV's RGB2GRAY, so grey levels
-#: match what the study's OpenCV code computed.
-_LUMA = np.array([0.299, 0.587, 0.114], dtype=np.float32)
 
 
 def load_image(source: str | Path | bytes, *, name: str, max_pixels: int) -> npt.NDArray[np.uint8 | np.uint16]:
@@ -143,46 +139,6 @@ def _pil_to_array(im: Any, name: str) -> npt.NDArray[np.uint8 | np.uint16]:
             raise ImageFormatError(f"{name}: 32-bit integer pixels outside 0..65535", file=name, mode=mode)
         return arr.astype(np.uint16)
     raise ImageFormatError(f"{name}: pixel mode {mode} is not supported (8/16-bit grey or RGB)", file=name, mode=mode)
-
-
-def to_grey(img: npt.NDArray[Any]) -> npt.NDArray[np.float32]:
-    """Convert an image to grey levels in [0, 1].
-
-    Parameters
-    ----------
-    img : (H, W) or (H, W, 3) uint8, uint16 or float
-        uint8 is scaled by 1/255, uint16 by 1/65535; float is taken to be in [0, 1] already.
-
-    Returns
-    -------
-    (H, W) float32
-        Rec. 601 luma in [0, 1].
-    """
-    if not isinstance(img, np.ndarray) or img.ndim not in (2, 3) or (img.ndim == 3 and img.shape[2] != 3):
-        shape = tuple(int(s) for s in img.shape) if isinstance(img, np.ndarray) else ()
-        raise InputShapeError(
-            f"image has shape {shape}, expected (H, W) or (H, W, 3)",
-            name="img",
-            actual_shape=shape,
-            expected_shape=("H", "W", 3),
-        )
-    if img.dtype == np.uint8:
-        scale = 1.0 / 255.0
-    elif img.dtype == np.uint16:
-        scale = 1.0 / 65535.0
-    elif np.issubdtype(img.dtype, np.floating):
-        scale = 1.0
-    else:
-        raise InputShapeError(
-            f"image dtype {img.dtype} is not uint8, uint16 or float",
-            name="img",
-            actual_shape=tuple(int(s) for s in img.shape),
-            expected_shape=("H", "W"),
-            dtype=str(img.dtype),
-        )
-    grey = img.astype(np.float32) if img.ndim == 2 else img.astype(np.float32) @ _LUMA
-    grey *= np.float32(scale)
-    return np.clip(grey, 0.0, 1.0, out=grey)
 
 
 def load_calibration(source: str | Path | bytes | dict[str, Any]) -> Calibration:

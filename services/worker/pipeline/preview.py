@@ -16,8 +16,8 @@ import numpy as np
 import numpy.typing as npt
 
 from services.worker.pipeline.export import INFERRED_RGB, OBSERVED_RGB
-from services.worker.pipeline.metrics.printability import terrain_inferred_fraction
-from services.worker.pipeline.printable import rasterize_top
+from services.worker.pipeline.geometry.mesh import terrain_inferred_fraction
+from services.worker.pipeline.geometry.raster import rasterize_top
 from services.worker.pipeline.types import BoolArray, FloatArray, IntArray, Mesh
 from shared.errors import DegenerateGeometryError, InputError
 

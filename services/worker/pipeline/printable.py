@@ -19,7 +19,6 @@ Both routes end in :func:`check_printable` (trimesh *and* manifold3d) and raise
 
 from __future__ import annotations
 
-from collections.abc import Iterator
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -29,7 +28,10 @@ from scipy.sparse.linalg import spsolve
 from scipy.spatial import cKDTree
 
 from services.worker.pipeline.checks import check_shape
-from services.worker.pipeline.metrics.completion import face_components
+from services.worker.pipeline.geometry.mesh import largest_component, signed_volume, triangle_areas
+from services.worker.pipeline.geometry.raster import expand_counts, rasterize_top
+from services.worker.pipeline.geometry.transform import affine, apply_transform
+from services.worker.pipeline.geometry.verdict import check_printable
 from services.worker.pipeline.params import PrintParams
 from services.worker.pipeline.types import BoolArray, FloatArray, IntArray, Mesh
 from shared.errors import DegenerateGeometryError, InputError, NotPrintableError
@@ -37,6 +39,7 @@ from shared.schemas import PrintMode
 
 __all__ = [
     "PrintableResult",
+    "apply_transform",
     "check_printable",
     "ground_frame",
     "heightfield_solid",
@@ -45,9 +48,6 @@ __all__ = [
     "rasterize_top",
     "voxelize_surface",
 ]
-
-#: Candidate (triangle, cell) pairs handled per vectorised chunk: bounds memory to ~0.5 GB.
-_CHUNK = 4_000_000
 
 
 @dataclass(frozen=True)
@@ -180,7 +180,7 @@ def ground_frame(
     """
     tri = vertices[faces]  # (m, 3, 3)
     centroids = tri.mean(axis=1)
-    areas = 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
+    areas = triangle_areas(tri)
     if not np.isfinite(areas).all() or areas.sum() <= 0:
         raise DegenerateGeometryError("mesh has zero surface area", faces=int(faces.shape[0]))
     centre, normal = _robust_plane(centroids, areas, params)
@@ -211,7 +211,7 @@ def ground_frame(
     forward = forward / np.linalg.norm(forward)
     right = np.cross(up_axis, forward)  # = camera +x in the study's left-handed camera frame
     rotation = np.vstack([right, forward, up_axis])
-    return _affine(rotation, -rotation @ centre)
+    return affine(rotation, -rotation @ centre)
 
 
 def _robust_plane(points: FloatArray, weights: FloatArray, params: PrintParams) -> tuple[FloatArray, FloatArray]:
@@ -237,18 +237,6 @@ def _robust_plane(points: FloatArray, weights: FloatArray, params: PrintParams) 
 
 def _tangent(vector: FloatArray, normal: FloatArray) -> FloatArray:
     return vector - float(np.dot(vector, normal)) * normal
-
-
-def _affine(linear: FloatArray, offset: FloatArray) -> FloatArray:
-    out = np.eye(4)
-    out[:3, :3] = linear
-    out[:3, 3] = offset
-    return out
-
-
-def apply_transform(transform: FloatArray, points: FloatArray) -> FloatArray:
-    """Map ``(n, 3)`` points through a ``(4, 4)`` affine transform (e.g. camera metres → print mm)."""
-    return points @ transform[:3, :3].T + transform[:3, 3]
 
 
 # --------------------------------------------------------------------------------------------
@@ -287,7 +275,7 @@ def _solid_route(
     top_mm = (filled - h_min) * scale * exaggeration + base
     sol_vertices, sol_faces = heightfield_solid(top_mm, cell * scale)
 
-    transform = _affine(np.diag([scale, scale, scale * exaggeration]), np.array([-lo[0] * scale, -lo[1] * scale, 0.0]))
+    transform = affine(np.diag([scale, scale, scale * exaggeration]), np.array([-lo[0] * scale, -lo[1] * scale, 0.0]))
     transform[2, 3] = base - h_min * scale * exaggeration
     transform = transform @ frame
     # Each covered node takes the flag of the nearest corner of the triangle above it (the
@@ -349,99 +337,6 @@ def _trim_footprint(
     new_lo = lo + cell * np.array([c0, r0])
     new_hi = lo + cell * np.array([c1 - 1, r1 - 1])
     return new_lo, np.minimum(new_hi, hi)
-
-
-def rasterize_top(
-    points: FloatArray, faces: IntArray, origin: FloatArray, cell: float, shape: tuple[int, int]
-) -> tuple[FloatArray, IntArray, FloatArray]:
-    """Find the topmost triangle over each node of a regular horizontal grid (a z-buffer).
-
-    Parameters
-    ----------
-    points : (n, 3) float64
-        Vertices in a z-up frame (any length unit); larger z wins.
-    faces : (m, 3) int64
-    origin : (2,) float64
-        (x, y) of node (0, 0).
-    cell : float
-        Node spacing, same unit as ``points``.
-    shape : (ny, nx)
-        Grid size; node (i, j) sits at ``origin + (j, i) * cell``.
-
-    Returns
-    -------
-    heights : (ny, nx) float64
-        Barycentric height of the topmost triangle over each node; NaN where none covers it.
-        Vertical (zero projected area) triangles contribute nothing: their neighbours cover
-        their edge.
-    face_index : (ny, nx) int64
-        That triangle's index, −1 where none.
-    weights : (ny, nx, 3) float64
-        Barycentric weights of the node in that triangle (NaN where none).
-    """
-    ny, nx = shape
-    xy = (points[:, :2] - origin) / cell  # (n, 2) in node units
-    txy = xy[faces]  # (m, 3, 2)
-    z = points[faces, 2]  # (m, 3)
-    lo = np.ceil(txy.min(axis=1) - 1e-9).astype(np.int64)  # (m, 2)
-    hi = np.floor(txy.max(axis=1) + 1e-9).astype(np.int64)
-    np.clip(lo, 0, [nx, ny], out=lo)
-    np.clip(hi, -1, [nx - 1, ny - 1], out=hi)
-    cols = np.maximum(hi[:, 0] - lo[:, 0] + 1, 0)
-    counts = cols * np.maximum(hi[:, 1] - lo[:, 1] + 1, 0)
-    # Per-triangle constants of the barycentric solve; a zero determinant gives NaN weights,
-    # which every inside test rejects.
-    ax, ay = txy[:, 0, 0], txy[:, 0, 1]
-    e1x, e1y = txy[:, 1, 0] - ax, txy[:, 1, 1] - ay
-    e2x, e2y = txy[:, 2, 0] - ax, txy[:, 2, 1] - ay
-    with np.errstate(divide="ignore", invalid="ignore"):
-        det = e1x * e2y - e1y * e2x
-        inv = np.where(np.abs(det) > 1e-12, 1.0 / det, np.nan)
-    best = np.full(ny * nx, -np.inf)
-    best_face = np.full(ny * nx, -1, dtype=np.int64)
-    best_w = np.full((ny * nx, 2), np.nan)
-    for owner, local in _expand(counts):
-        c = cols[owner]
-        jj = lo[owner, 0] + local % c
-        ii = lo[owner, 1] + local // c
-        px, py = jj - ax[owner], ii - ay[owner]
-        k = inv[owner]
-        l1 = (px * e2y[owner] - py * e2x[owner]) * k
-        l2 = (e1x[owner] * py - e1y[owner] * px) * k
-        inside = (l1 >= -1e-9) & (l2 >= -1e-9) & (l1 + l2 <= 1.0 + 1e-9)
-        owner, l1, l2 = owner[inside], l1[inside], l2[inside]
-        node = ii[inside] * nx + jj[inside]
-        zt = z[owner]
-        h = zt[:, 0] + l1 * (zt[:, 1] - zt[:, 0]) + l2 * (zt[:, 2] - zt[:, 0])
-        np.maximum.at(best, node, h)
-        # A later chunk that raises a node's maximum rewrites its face here too.
-        win = h == best[node]
-        best_face[node[win]] = owner[win]
-        best_w[node[win], 0] = l1[win]
-        best_w[node[win], 1] = l2[win]
-    best[best_face < 0] = np.nan
-    weights = np.empty((ny * nx, 3))
-    weights[:, 1:] = best_w
-    weights[:, 0] = 1.0 - best_w[:, 0] - best_w[:, 1]
-    return best.reshape(ny, nx), best_face.reshape(ny, nx), weights.reshape(ny, nx, 3)
-
-
-def _expand(counts: IntArray) -> Iterator[tuple[IntArray, IntArray]]:
-    """Yield (owner, local) index pairs enumerating ``counts[k]`` items per owner, in chunks."""
-    ends = np.cumsum(counts)
-    total = int(ends[-1]) if ends.size else 0
-    start_owner = 0
-    while total and start_owner < counts.size:
-        # Owners whose items end within the next _CHUNK items (at least one owner per chunk).
-        base = int(ends[start_owner - 1]) if start_owner else 0
-        stop_owner = max(int(np.searchsorted(ends, base + _CHUNK, side="right")), start_owner + 1)
-        sub = counts[start_owner:stop_owner]
-        owner = np.repeat(np.arange(start_owner, stop_owner), sub)
-        starts = np.cumsum(sub) - sub
-        local = np.arange(owner.size) - np.repeat(starts, sub)
-        if owner.size:
-            yield owner, local
-        start_owner = stop_owner
 
 
 def _harmonic_fill(heights: FloatArray, known: BoolArray) -> FloatArray:
@@ -543,7 +438,7 @@ def _voxel_route(
 ) -> PrintableResult:
     vertices, faces, observed, frame = surface.vertices, surface.faces, surface.observed, surface.frame
     rep_vertices, rep_faces = _repair(vertices, faces)
-    stretch = _affine(np.diag([1.0, 1.0, exaggeration]), np.zeros(3)) @ frame
+    stretch = affine(np.diag([1.0, 1.0, exaggeration]), np.zeros(3)) @ frame
     ground = apply_transform(stretch, rep_vertices)
     pitch = float(np.ptp(ground, axis=0).max()) / resolution
     if not pitch > 0:
@@ -554,7 +449,7 @@ def _voxel_route(
     mc_vertices, mc_faces = largest_component(mc_vertices, mc_faces)
     lo = mc_vertices.min(axis=0)
     scale = size / float((mc_vertices.max(axis=0) - lo)[:2].max())
-    transform = _affine(np.eye(3) * scale, -lo * scale) @ stretch
+    transform = affine(np.eye(3) * scale, -lo * scale) @ stretch
     out_vertices = (mc_vertices - lo) * scale
     out_observed = _nearest_flags(apply_transform(transform, vertices), observed, out_vertices)
     out = Mesh(out_vertices, mc_faces, out_observed, meta={"units": "mm", "route": "voxel"})
@@ -621,7 +516,7 @@ def voxelize_surface(
     longest = np.max(np.linalg.norm(np.stack([e1, e2, e2 - e1], axis=1), axis=2), axis=1)
     # Triangular lattice of (n+1)(n+2)/2 barycentric points per triangle, spaced ≤ spacing.
     steps = np.maximum(np.ceil(longest / params.voxel_sample_spacing), 1).astype(np.int64)
-    for owner, local in _expand((steps + 1) * (steps + 2) // 2):
+    for owner, local in expand_counts((steps + 1) * (steps + 2) // 2):
         # local = row (row + 1) / 2 + col with 0 ≤ col ≤ row ≤ n (inverse triangular number).
         row = np.floor((np.sqrt(8.0 * local + 1.0) - 1.0) / 2.0).astype(np.int64)
         row += (row + 1) * (row + 2) // 2 <= local  # guard the float sqrt at exact squares
@@ -668,35 +563,9 @@ def _marching_cubes(solid: BoolArray, pitch: float, origin: FloatArray) -> tuple
     verts = verts.astype(np.float64) + origin + (0.5 - 1.0) * pitch
     faces = faces.astype(np.int64)
     # skimage orients faces toward the low side (outside = 0) differently by version: fix by volume.
-    if _signed_volume(verts, faces) < 0:
+    if signed_volume(verts, faces) < 0:
         faces = faces[:, ::-1]
     return verts, np.ascontiguousarray(faces)
-
-
-def _signed_volume(vertices: FloatArray, faces: IntArray) -> float:
-    tri = vertices[faces]
-    return float(np.einsum("ij,ij->i", tri[:, 0], np.cross(tri[:, 1], tri[:, 2])).sum() / 6.0)
-
-
-def largest_component(vertices: FloatArray, faces: IntArray) -> tuple[FloatArray, IntArray]:
-    """Keep the face-connected component with the most faces, vertices re-indexed.
-
-    Parameters
-    ----------
-    vertices : (n, 3) float64
-    faces : (m, 3) int64
-
-    Returns
-    -------
-    vertices : (n', 3) float64
-    faces : (m', 3) int64
-    """
-    labels = face_components(faces, vertices.shape[0])
-    if labels.size == 0:
-        raise DegenerateGeometryError("mesh has no faces", vertices=int(vertices.shape[0]))
-    keep = faces[labels == np.argmax(np.bincount(labels))]
-    used, inverse = np.unique(keep, return_inverse=True)
-    return vertices[used], inverse.reshape(-1, 3).astype(np.int64)
 
 
 # --------------------------------------------------------------------------------------------
@@ -731,50 +600,3 @@ def _nearest_flags(src_points: FloatArray, src_flags: BoolArray, query: FloatArr
     _, nearest = cKDTree(src_points, balanced_tree=False, compact_nodes=False).query(query, k=1)
     flags: BoolArray = np.asarray(src_flags, dtype=bool)[nearest]
     return flags
-
-
-def check_printable(vertices: FloatArray, faces: IntArray) -> dict[str, Any]:
-    """Judge a mesh as a print: closed, consistently wound, a valid manifold, positive volume.
-
-    Parameters
-    ----------
-    vertices : (n, 3) float64, millimetres
-    faces : (m, 3) int64
-
-    Returns
-    -------
-    report : dict
-        ``watertight`` (trimesh ``is_watertight`` *and* manifold3d builds a valid manifold),
-        ``trimesh_watertight``, ``manifold_status`` (manifold3d's error name), ``winding_consistent``,
-        ``volume_mm3`` (signed; positive when faces point outward), ``bbox_mm`` [x, y, z],
-        ``components`` (face-connected), ``lcc`` (faces in the largest component / all),
-        ``euler_number`` (V − E + F), ``vertices``, ``faces``.
-    """
-    import manifold3d
-    import trimesh
-
-    check_shape(vertices, ("n", 3), "vertices")
-    check_shape(faces, ("m", 3), "faces")
-    tm = trimesh.Trimesh(vertices=vertices, faces=faces, process=False, validate=False)
-    status = manifold3d.Manifold(
-        manifold3d.Mesh64(
-            vert_properties=np.ascontiguousarray(vertices, dtype=np.float64),
-            tri_verts=np.ascontiguousarray(faces, dtype=np.uint64),
-        )
-    ).status()
-    trimesh_watertight = bool(tm.is_watertight)
-    labels = face_components(faces, vertices.shape[0])
-    counts = np.bincount(labels)
-    return {
-        "watertight": trimesh_watertight and status == manifold3d.Error.NoError,
-        "trimesh_watertight": trimesh_watertight,
-        "manifold_status": status.name,
-        "winding_consistent": bool(tm.is_winding_consistent),
-        "volume_mm3": _signed_volume(vertices, faces),
-        "bbox_mm": np.ptp(vertices, axis=0).tolist(),
-        "components": int(counts.size),
-        "lcc": float(counts.max() / labels.size),
-        "euler_number": int(tm.euler_number),
-        "vertices": int(vertices.shape[0]),
-        "faces": int(faces.shape[0]),
-    }

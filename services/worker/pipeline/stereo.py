@@ -26,6 +26,7 @@ import numpy as np
 import numpy.typing as npt
 
 from services.worker.pipeline.checks import check_same_shape, check_shape
+from services.worker.pipeline.geometry.image import nearest_along_row, row_neighbours
 from services.worker.pipeline.params import StereoParams
 from shared.errors import InputShapeError, StageError
 from shared.schemas import Calibration, StereoMethod
@@ -377,52 +378,6 @@ def left_right_consistency(disp_left: Float32Array, disp_right: Float32Array, to
     with np.errstate(invalid="ignore"):
         agree: BoolArray = inside & (np.abs(back - disp_left) <= tolerance)
     return agree
-
-
-def row_neighbours(valid: BoolArray) -> tuple[npt.NDArray[np.int64], npt.NDArray[np.int64]]:
-    """Column of the nearest valid pixel at or left of, and at or right of, each pixel.
-
-    Parameters
-    ----------
-    valid : (H, W) bool
-
-    Returns
-    -------
-    left_idx, right_idx : (H, W) int64
-        Column indices on the same row; −1 (left) or W (right) where there is none.
-    """
-    height, width = valid.shape
-    cols = np.broadcast_to(np.arange(width, dtype=np.int64), (height, width))
-    left_idx = np.maximum.accumulate(np.where(valid, cols, -1), axis=1)
-    right_idx = np.minimum.accumulate(np.where(valid, cols, width)[:, ::-1], axis=1)[:, ::-1]
-    return left_idx, right_idx
-
-
-def nearest_along_row(values: npt.NDArray[np.floating], valid: BoolArray) -> npt.NDArray[np.float64]:
-    """Fill invalid pixels with the nearest valid value on the same row.
-
-    Parameters
-    ----------
-    values : (H, W) float
-    valid : (H, W) bool
-
-    Returns
-    -------
-    (H, W) float64
-        ``values`` where valid; elsewhere the value of the nearest valid pixel in the row
-        (the left one on a tie); NaN on rows with no valid pixel.
-    """
-    height, width = values.shape
-    cols = np.arange(width)[None, :]
-    left_idx, right_idx = row_neighbours(valid)
-    dist_l = np.where(left_idx >= 0, cols - left_idx, np.iinfo(np.int64).max)
-    dist_r = np.where(right_idx < width, right_idx - cols, np.iinfo(np.int64).max)
-    pick = np.where(dist_l <= dist_r, left_idx, right_idx)
-    has = (left_idx >= 0) | (right_idx < width)
-    rows = np.arange(height)[:, None]
-    filled = values[rows, np.clip(pick, 0, width - 1)].astype(np.float64)
-    out: npt.NDArray[np.float64] = np.where(has, filled, np.nan)
-    return out
 
 
 def fill_small_gaps(disparity: Float32Array, max_gap: int) -> Float32Array:

@@ -1,9 +1,9 @@
 import numpy as np
 import pytest
 
+from services.worker.pipeline.geometry.mesh import face_components
 from services.worker.pipeline.metrics.completion import (
     completion_metrics,
-    face_components,
     sample_mesh,
     topology_metrics,
 )

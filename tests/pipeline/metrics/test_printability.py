@@ -6,17 +6,10 @@ import numpy as np
 import pytest
 import trimesh
 
-from services.worker.pipeline.metrics.printability import printability_metrics, terrain_inferred_fraction
-from services.worker.pipeline.printable import check_printable, heightfield_solid
+from services.worker.pipeline.geometry.verdict import check_printable
+from services.worker.pipeline.metrics.printability import printability_metrics
 from services.worker.pipeline.types import Mesh
-
-
-def terrain_block(observed_left_of: float) -> Mesh:
-    heights = np.full((11, 21), 5.0)
-    vertices, faces = heightfield_solid(heights, 1.0)  # 20 × 10 mm top
-    observed = np.zeros(len(vertices), dtype=bool)
-    observed[: heights.size] = vertices[: heights.size, 0] <= observed_left_of
-    return Mesh(vertices, faces, observed)
+from tests.utils.meshes import terrain_block
 
 
 def test_metrics_of_a_terrain_block():
@@ -29,14 +22,6 @@ def test_metrics_of_a_terrain_block():
     assert (metrics["vertices"], metrics["faces"]) == (mesh.n_vertices, mesh.n_faces)
     # Walls and base are never observed but do not count: the whole top is observed.
     assert metrics["inferred_fraction"] == 0.0
-
-
-def test_inferred_fraction_is_by_top_area():
-    # Observed up to x = 5 of 20: five columns of cells observed, the next one half (its two
-    # triangles have one and two observed corners of three).
-    fraction = terrain_inferred_fraction(terrain_block(observed_left_of=5.0))
-    assert fraction == pytest.approx(1 - 5.5 / 20)
-    assert terrain_inferred_fraction(terrain_block(observed_left_of=-1.0)) == 1.0
 
 
 def test_missing_report_keys_are_recomputed_and_components_counted():

@@ -36,7 +36,7 @@ from services.worker.pipeline.completion.grid import (
     sample_grid,
     triangulate_grid,
 )
-from services.worker.pipeline.metrics.completion import face_components
+from services.worker.pipeline.geometry.mesh import face_components
 from services.worker.pipeline.params import CloudParams, CompletionParams
 from services.worker.pipeline.types import BoolArray, Float32Array, FloatArray, IntArray
 from shared.schemas import Calibration

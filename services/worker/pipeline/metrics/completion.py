@@ -11,15 +11,14 @@ from __future__ import annotations
 from typing import Any
 
 import numpy as np
-from scipy import sparse
-from scipy.sparse import csgraph
 from scipy.spatial import cKDTree
 
 from services.worker.pipeline.checks import check_shape
+from services.worker.pipeline.geometry.mesh import component_summary, triangle_areas
 from services.worker.pipeline.types import FloatArray, IntArray
 from shared.errors import DegenerateGeometryError
 
-__all__ = ["completion_metrics", "face_components", "sample_mesh", "topology_metrics"]
+__all__ = ["completion_metrics", "sample_mesh", "topology_metrics"]
 
 
 def sample_mesh(vertices: FloatArray, faces: IntArray, n: int, seed: int) -> FloatArray:
@@ -49,7 +48,7 @@ def sample_mesh(vertices: FloatArray, faces: IntArray, n: int, seed: int) -> Flo
         raise DegenerateGeometryError("mesh has no faces to sample", n_vertices=int(vertices.shape[0]))
     check_shape(faces, ("F", 3), "faces")
     tri = vertices[faces]  # (F, 3, 3)
-    area = 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
+    area = triangle_areas(tri)
     total = float(area.sum())
     if not total > 0:
         raise DegenerateGeometryError("mesh has zero area", n_faces=int(faces.shape[0]))
@@ -116,34 +115,6 @@ def completion_metrics(
     }
 
 
-def face_components(faces: IntArray, n_vertices: int) -> IntArray:
-    """Label the face-connected components of a mesh (faces sharing a vertex are connected).
-
-    Parameters
-    ----------
-    faces : (F, 3) int64
-    n_vertices : int
-
-    Returns
-    -------
-    labels : (F,) int64
-        Component id of each face, 0..k-1.
-    """
-    if faces.size == 0:
-        return np.zeros(0, dtype=np.int64)
-    check_shape(faces, ("F", 3), "faces")
-    n_faces = faces.shape[0]
-    # Bipartite face–vertex graph: two faces are connected through any shared vertex.
-    rows = np.repeat(np.arange(n_faces), 3)
-    graph = sparse.coo_matrix(
-        (np.ones(rows.size, dtype=np.int8), (rows, n_faces + faces.reshape(-1))),
-        shape=(n_faces + n_vertices, n_faces + n_vertices),
-    )
-    _, labels = csgraph.connected_components(graph, directed=False)
-    _, face_labels = np.unique(labels[:n_faces], return_inverse=True)
-    return face_labels.reshape(-1).astype(np.int64)
-
-
 def topology_metrics(vertices: FloatArray, faces: IntArray) -> dict[str, Any]:
     """Count vertices, faces and face-connected components.
 
@@ -160,11 +131,10 @@ def topology_metrics(vertices: FloatArray, faces: IntArray) -> dict[str, Any]:
     """
     if vertices.size:
         check_shape(vertices, ("V", 3), "vertices")
-    labels = face_components(faces, vertices.shape[0])
-    counts = np.bincount(labels) if labels.size else np.zeros(0, dtype=np.int64)
+    components, lcc = component_summary(faces, vertices.shape[0])
     return {
         "vertices": int(vertices.shape[0]),
-        "faces": int(labels.size),
-        "components": int(counts.size),
-        "lcc": float(counts.max() / labels.size) if labels.size else 0.0,
+        "faces": int(faces.shape[0]),
+        "components": components,
+        "lcc": lcc,
     }

@@ -12,8 +12,7 @@ import numpy as np
 import numpy.typing as npt
 
 from services.worker.pipeline.checks import check_same_shape, check_shape
-from services.worker.pipeline.inputs import to_grey
-from services.worker.pipeline.stereo import nearest_along_row
+from services.worker.pipeline.geometry.image import nearest_along_row, to_grey
 from shared.errors import InputShapeError
 from shared.schemas import Calibration
 

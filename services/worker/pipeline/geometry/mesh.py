@@ -1,0 +1,161 @@
+"""Triangle-mesh geometry shared by stages and metrics: areas, signed volume, components.
+
+Owns face connectivity (:func:`face_components`, :func:`component_summary`,
+:func:`largest_component`) and the area integrals routes, the preview and the metrics share
+(:func:`triangle_areas`, :func:`signed_volume`, :func:`terrain_inferred_fraction`).  A leaf:
+numpy and scipy only.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy import sparse
+from scipy.sparse import csgraph
+
+from services.worker.pipeline.checks import check_shape
+from services.worker.pipeline.types import FloatArray, IntArray, Mesh
+from shared.errors import DegenerateGeometryError
+
+__all__ = [
+    "component_summary",
+    "face_components",
+    "largest_component",
+    "signed_volume",
+    "terrain_inferred_fraction",
+    "triangle_areas",
+]
+
+
+def triangle_areas(tri: FloatArray) -> FloatArray:
+    """Area of each triangle.
+
+    Parameters
+    ----------
+    tri : (m, 3, 3) float64
+        Corner positions, e.g. ``vertices[faces]``.
+
+    Returns
+    -------
+    areas : (m,) float64
+        Square units of the positions.
+    """
+    areas: FloatArray = 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
+    return areas
+
+
+def signed_volume(vertices: FloatArray, faces: IntArray) -> float:
+    """Signed volume enclosed by a triangle mesh (positive when faces point outward).
+
+    Parameters
+    ----------
+    vertices : (n, 3) float64
+    faces : (m, 3) int64
+
+    Returns
+    -------
+    volume : float
+        Cubic units of ``vertices``; meaningful for a closed mesh.
+    """
+    tri = vertices[faces]
+    return float(np.einsum("ij,ij->i", tri[:, 0], np.cross(tri[:, 1], tri[:, 2])).sum() / 6.0)
+
+
+def face_components(faces: IntArray, n_vertices: int) -> IntArray:
+    """Label the face-connected components of a mesh (faces sharing a vertex are connected).
+
+    Parameters
+    ----------
+    faces : (F, 3) int64
+    n_vertices : int
+
+    Returns
+    -------
+    labels : (F,) int64
+        Component id of each face, 0..k-1.
+    """
+    if faces.size == 0:
+        return np.zeros(0, dtype=np.int64)
+    check_shape(faces, ("F", 3), "faces")
+    n_faces = faces.shape[0]
+    # Bipartite face–vertex graph: two faces are connected through any shared vertex.
+    rows = np.repeat(np.arange(n_faces), 3)
+    graph = sparse.coo_matrix(
+        (np.ones(rows.size, dtype=np.int8), (rows, n_faces + faces.reshape(-1))),
+        shape=(n_faces + n_vertices, n_faces + n_vertices),
+    )
+    _, labels = csgraph.connected_components(graph, directed=False)
+    _, face_labels = np.unique(labels[:n_faces], return_inverse=True)
+    return face_labels.reshape(-1).astype(np.int64)
+
+
+def component_summary(faces: IntArray, n_vertices: int) -> tuple[int, float]:
+    """Count the face-connected components and the largest one's share of the faces.
+
+    Parameters
+    ----------
+    faces : (F, 3) int64
+    n_vertices : int
+
+    Returns
+    -------
+    components : int
+        0 for a mesh without faces.
+    lcc : float
+        Faces in the largest component / all faces, in (0, 1]; 0 for a mesh without faces.
+    """
+    labels = face_components(faces, n_vertices)
+    if labels.size == 0:
+        return 0, 0.0
+    counts = np.bincount(labels)
+    return int(counts.size), float(counts.max() / labels.size)
+
+
+def largest_component(vertices: FloatArray, faces: IntArray) -> tuple[FloatArray, IntArray]:
+    """Keep the face-connected component with the most faces, vertices re-indexed.
+
+    Parameters
+    ----------
+    vertices : (n, 3) float64
+    faces : (m, 3) int64
+
+    Returns
+    -------
+    vertices : (n', 3) float64
+    faces : (m', 3) int64
+    """
+    labels = face_components(faces, vertices.shape[0])
+    if labels.size == 0:
+        raise DegenerateGeometryError("mesh has no faces", vertices=int(vertices.shape[0]))
+    keep = faces[labels == np.argmax(np.bincount(labels))]
+    used, inverse = np.unique(keep, return_inverse=True)
+    return vertices[used], inverse.reshape(-1, 3).astype(np.int64)
+
+
+def terrain_inferred_fraction(mesh: Mesh) -> float:
+    """Area fraction of the terrain top surface that is inferred.
+
+    The terrain top is every upward-facing triangle (normal z > 0): in the solid route exactly
+    the height grid (walls are vertical, the base faces down); in the voxel route the upper
+    side of the shell.  A triangle counts by the mean inferred flag of its three vertices.
+
+    Parameters
+    ----------
+    mesh : Mesh
+        Printable mesh, print frame (z up).
+
+    Returns
+    -------
+    fraction : float
+        In [0, 1]; 0 when the mesh has no upward-facing area.
+    """
+    if mesh.n_faces == 0:
+        return 0.0
+    tri = mesh.vertices[mesh.faces]  # (m, 3, 3)
+    normal_z2 = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])  # 2·area·n
+    area = 0.5 * np.linalg.norm(normal_z2, axis=1)
+    top = normal_z2[:, 2] > 0
+    total = float(area[top].sum())
+    if total <= 0:
+        return 0.0
+    inferred = 1.0 - mesh.observed[mesh.faces[top]].mean(axis=1)
+    return float((area[top] * inferred).sum() / total)
