@@ -27,7 +27,8 @@ from typing import Any
 
 import numpy as np
 
-from services.worker.pipeline.camera import CameraModel, load_camera_model
+from services.worker.pipeline.camera.model import CameraModel
+from services.worker.pipeline.camera.parsers import load_camera_model
 from services.worker.pipeline.geometry.image import to_grey
 from services.worker.pipeline.inputs import load_image
 from services.worker.pipeline.params import DEFAULT_PARAMS, StereoParams

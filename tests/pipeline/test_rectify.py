@@ -8,7 +8,8 @@ import cv2
 import numpy as np
 import pytest
 
-from services.worker.pipeline.camera import ROVER_NAV_FRAME, CameraModel, nominal_model
+from services.worker.pipeline.camera.model import ROVER_NAV_FRAME, CameraModel
+from services.worker.pipeline.camera.nominal import nominal_model
 from services.worker.pipeline.params import DEFAULT_PARAMS
 from services.worker.pipeline.rectify import (
     RectifiedPair,

@@ -50,7 +50,7 @@ def _save_png(path: Path, img: np.ndarray) -> None:
 
 
 def _run(args: argparse.Namespace) -> int:
-    from services.worker.pipeline.camera import load_camera_model
+    from services.worker.pipeline.camera.parsers import load_camera_model
     from services.worker.pipeline.inputs import load_image
     from services.worker.pipeline.params import DEFAULT_PARAMS
     from services.worker.pipeline.rectify import rectify_pair, vertical_residuals

@@ -21,7 +21,7 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
-from services.worker.pipeline.camera import ROVER_NAV_FRAME, CameraModel
+from services.worker.pipeline.camera.model import ROVER_NAV_FRAME, CameraModel
 from services.worker.pipeline.checks import check_shape
 from services.worker.pipeline.params import DEFAULT_PARAMS, RectifyParams
 from shared.errors import CameraModelError, InputShapeError, StereoGeometryError

@@ -9,7 +9,8 @@ from pathlib import Path, PurePosixPath
 from typing import Any
 from urllib.parse import urlsplit
 
-from services.worker.pipeline.camera import CameraModel, from_api_record
+from services.worker.pipeline.camera.model import CameraModel
+from services.worker.pipeline.camera.parsers import from_api_record
 from services.worker.sources.apis import INSTRUMENTS, api_for
 from services.worker.sources.cache import SourceCache
 from services.worker.sources.client import HttpClient

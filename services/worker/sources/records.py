@@ -6,7 +6,7 @@ import re
 from dataclasses import dataclass
 from typing import Any
 
-from services.worker.pipeline.camera import record_image_size
+from services.worker.pipeline.camera.parsers import record_image_size
 from shared.errors import CameraModelError, SourceMalformedError
 
 #: Preference among non-thumbnail products: whole frames first, then averaged, then cut-outs.

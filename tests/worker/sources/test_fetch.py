@@ -10,7 +10,7 @@ import pytest
 from PIL import Image
 
 from services.worker.cli.main import main
-from services.worker.pipeline.camera import load_camera_model
+from services.worker.pipeline.camera.parsers import load_camera_model
 from services.worker.sources import fetch_stereo_pair
 from shared.config import get_settings
 from shared.errors import SourceError

@@ -1,43 +1,19 @@
-"""CAHV / CAHVOR / CAHVORE camera models: parsing, projection, inversion, nominal models."""
+"""CAHV / CAHVOR / CAHVORE camera models: projection, inversion, resizing, JSON form."""
 
 from __future__ import annotations
 
 import json
 import math
 from dataclasses import replace
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 import pytest
 
-from services.worker.pipeline.camera import (
-    CAMERA_FRAME,
-    ROVER_NAV_FRAME,
-    CameraModel,
-    from_api_record,
-    load_camera_model,
-    nominal_model,
-    parse_component_list,
-    parse_pds3_label,
-)
-from shared.errors import CameraModelError, InputShapeError
-
-FIXTURES = Path(__file__).resolve().parents[1] / "fixtures" / "nasa"
-M2020_PAGE = FIXTURES / "m2020_raw_images_sol0340.json"
-MSL_PAGE = FIXTURES / "msl_raw_image_items_sol1431.json"
-NAVCAM_LABEL = FIXTURES / "NRB_701384494RAD_F0933408NCAM00200M1_camera.LBL"
-HAZCAM_LABEL = FIXTURES / "RLB_701384675RAS_F0933408RHAZ00337M1_camera.LBL"
-
-
-def m2020_record(index: int = 0) -> dict[str, Any]:
-    record: dict[str, Any] = json.loads(M2020_PAGE.read_text())["images"][index]
-    return record
-
-
-def msl_item(index: int = 0) -> dict[str, Any]:
-    item: dict[str, Any] = json.loads(MSL_PAGE.read_text())["items"][index]
-    return item
+from services.worker.pipeline.camera.model import ROVER_NAV_FRAME, CameraModel
+from services.worker.pipeline.camera.parsers import from_api_record, load_camera_model
+from shared.errors import InputShapeError
+from tests.pipeline.camera.helpers import HAZCAM_LABEL, NAVCAM_LABEL, m2020_record
 
 
 def pixel_grid(model: CameraModel, n: int = 41) -> np.ndarray:
@@ -170,97 +146,12 @@ def test_feature_resized_model_matches_pixel_centres() -> None:
     assert (small.width, small.height) == (256, 256)
 
 
-def test_feature_component_list_parse_and_types() -> None:
-    text = m2020_record(0)["camera"]["camera_model_component_list"]
-    model = parse_component_list(text, "CAHVORE")
-    assert model.kind == "CAHVORE" and model.mtype == 2 and model.linearity == 0.0
-    assert model.e is not None and model.e[2] == pytest.approx(-2.9e-08)
-    cahv = parse_component_list("(0,0,0);(0,0,1);(500,0,320);(0,500,240)")
-    assert cahv.kind == "CAHV" and cahv.o is None
-
-
-@pytest.mark.parametrize(
-    "text",
-    [
-        "(0,0,0);(0,0,1);(500,0,320)",  # 3 vectors: no model type has 3
-        "(0,0,0);(0,0,1);(500,0,320);(0,500,240);(0,0,1);(0,0)",  # a 2-number R
-        "(0,0,0);(0,0,1);(500,0,x);(0,500,240)",  # not a number
-        "(0,0,0);(0,0,1);(500,0,320);(0,500,240);(0,0,1);(0,0,0);(0,0,0)",  # CAHVORE without scalars
-        "(0,0,0);(0,0,2);(500,0,320);(0,500,240)",  # |A| = 2
-        "",
-    ],
-)
-def test_exception_bad_component_lists(text: str) -> None:
-    with pytest.raises(CameraModelError):
-        parse_component_list(text)
-
-
-def test_exception_cahvore_bad_type() -> None:
-    with pytest.raises(CameraModelError, match="model type"):
-        parse_component_list("(0,0,0);(0,0,1);(500,0,320);(0,500,240);(0,0,1);(0,0,0);(0,0,0);4.0;0.0")
-
-
-def test_exception_label_without_model() -> None:
-    with pytest.raises(CameraModelError, match="GEOMETRIC_CAMERA_MODEL_PARMS"):
-        parse_pds3_label('PDS_VERSION_ID = PDS3\nINSTRUMENT_ID = "NAV_LEFT_B"\nEND\n')
-
-
 def test_exception_shapes() -> None:
     model = load_camera_model(NAVCAM_LABEL)
     with pytest.raises(InputShapeError):
         model.project(np.zeros((4, 2)))
     with pytest.raises(InputShapeError):
         model.cast(np.zeros((4, 3)))
-
-
-def test_feature_loader_detects_every_source(tmp_path: Path) -> None:
-    record = m2020_record(1)
-    path = tmp_path / "right_api_record.json"
-    path.write_text(json.dumps(record))
-    from_record = load_camera_model(path)
-    assert from_record.meta["image_id"] == record["imageid"] and (from_record.width, from_record.height) == (1288, 968)
-    assert load_camera_model(record).kind == "CAHVORE"
-    assert load_camera_model(NAVCAM_LABEL.read_text()).kind == "CAHVOR"
-    ours = tmp_path / "model.json"
-    ours.write_text(json.dumps(from_record.to_dict()))
-    again = load_camera_model(str(ours))
-    pts = from_record.c + np.array([[2.0, 0.3, 0.5], [5.0, -1.0, 1.0]])
-    assert np.allclose(again.project(pts), from_record.project(pts), atol=1e-9)
-    assert load_camera_model(Path("nominal:NAV_RIGHT_B")).approximate  # a CLI Path option
-    summary = {"type": "CAHVORE", "component_list": record["camera"]["camera_model_component_list"]}
-    assert load_camera_model(summary).mtype == 2
-    with pytest.raises(CameraModelError):
-        load_camera_model(tmp_path / "missing.json")
-    with pytest.raises(CameraModelError):
-        load_camera_model({"foo": 1})
-
-
-def test_feature_msl_record_without_model_is_nominal() -> None:
-    item = msl_item(0)
-    assert item["camera_model_component_list"] is None
-    model = from_api_record(item)
-    assert model.approximate and model.meta["nominal"] and model.meta["image_id"] == item["imageid"]
-    assert (model.width, model.height) == (1024, 1024)
-    # Without mast angles the pointing is unknown: the model lives in a camera frame.
-    assert model.frame == CAMERA_FRAME
-    thumb = from_api_record(msl_item(2))
-    assert (thumb.width, thumb.height) == (64, 64)
-
-
-def test_feature_nominal_navcam_pair_geometry() -> None:
-    left = nominal_model("NAV_LEFT_B", mast_az_deg=30.0, mast_el_deg=-20.0)
-    right = nominal_model("NAV_RIGHT_B", mast_az_deg=30.0, mast_el_deg=-20.0)
-    assert left.frame == ROVER_NAV_FRAME and left.approximate
-    assert np.linalg.norm(right.c - left.c) == pytest.approx(0.424)
-    az, el = left.pointing_az_el()
-    assert az == pytest.approx(30.0) and el == pytest.approx(-20.0)
-    # The baseline runs along the image rows, left to right.
-    assert (right.c - left.c) @ left.intrinsics.h_prime == pytest.approx(0.424)
-    assert 1200 < left.focal_length_px[0] < 1250
-    hazcam = nominal_model("RHAZ_LEFT_A")
-    assert hazcam.kind == "CAHVORE" and hazcam.pointing_az_el()[1] == pytest.approx(-45.0)
-    with pytest.raises(CameraModelError):
-        nominal_model("MAST_LEFT")
 
 
 def test_feature_to_dict_is_json() -> None:
