@@ -21,7 +21,7 @@ from services.worker.pipeline.export import (
     write_ply_points,
     write_stl,
 )
-from services.worker.pipeline.printable import heightfield_solid
+from services.worker.pipeline.printable.solid import heightfield_solid
 from services.worker.pipeline.types import Mesh
 from shared.errors import DegenerateGeometryError, InputError
 

@@ -7,7 +7,7 @@ import pytest
 from matplotlib import image as mpimg
 
 from services.worker.pipeline.preview import render_preview
-from services.worker.pipeline.printable import heightfield_solid
+from services.worker.pipeline.printable.solid import heightfield_solid
 from services.worker.pipeline.types import Mesh
 from shared.errors import DegenerateGeometryError, InputError
 

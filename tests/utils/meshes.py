@@ -6,7 +6,7 @@ from typing import Any
 
 import numpy as np
 
-from services.worker.pipeline.printable import heightfield_solid
+from services.worker.pipeline.printable.solid import heightfield_solid
 from services.worker.pipeline.types import Mesh
 
 

@@ -1,0 +1,143 @@
+"""Stage 5: turn a completed terrain mesh into a watertight solid in print millimetres.
+
+Two routes share one ground frame and one verdict:
+
+* ``solid`` (the default) resamples the surface into a regular height grid over the ground plane
+  and closes it with four walls and a flat base, built directly by index arithmetic, so the result
+  is a single manifold by construction.
+* ``voxel`` is the study's route (repair, voxelise at longest side / 220, fill, marching cubes,
+  largest component), with a vectorised rasteriser in place of trimesh's subdivision voxeliser.
+
+The print frame is x = right and y = forward as seen from the rover, z = up, base at z = 0,
+millimetres.  The study's camera frame (x right, y up, z forward) is left-handed, so the
+camera → print transform is a rotation composed with a reflection (``det < 0``): the print is the
+terrain with its true handedness.
+
+Both routes end in :func:`check_printable` (trimesh *and* manifold3d) and raise
+:class:`~shared.errors.NotPrintableError` rather than return a broken print.
+
+This package owns :func:`make_printable`, the stage's entry point (option checks, route
+choice).  Modules: ``frame`` (the ground frame), ``solid`` and ``voxel`` (the two routes),
+``verdict`` (the result type and the watertight/volume requirement).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from services.worker.pipeline.geometry.transform import apply_transform
+from services.worker.pipeline.geometry.verdict import check_printable
+from services.worker.pipeline.params import PrintParams
+from services.worker.pipeline.printable.frame import Surface, ground_frame
+from services.worker.pipeline.printable.solid import heightfield_solid, solid_route
+from services.worker.pipeline.printable.verdict import PrintableResult, require_printable
+from services.worker.pipeline.printable.voxel import voxel_route, voxelize_surface
+from services.worker.pipeline.types import FloatArray, IntArray, Mesh
+from shared.errors import DegenerateGeometryError, InputError
+from shared.schemas import PrintMode
+
+__all__ = [
+    "PrintableResult",
+    "apply_transform",
+    "check_printable",
+    "ground_frame",
+    "heightfield_solid",
+    "make_printable",
+    "voxelize_surface",
+]
+
+
+def make_printable(
+    mesh: Mesh,
+    mode: PrintMode | str,
+    params: PrintParams,
+    *,
+    up: FloatArray | None = None,
+    print_size_mm: float | None = None,
+    base_thickness_mm: float | None = None,
+    vertical_exaggeration: float | None = None,
+    voxel_resolution: int | None = None,
+) -> PrintableResult:
+    """Build a watertight, positive-volume print from a completion mesh.
+
+    Parameters
+    ----------
+    mesh : Mesh
+        Completion mesh in camera-frame metres (x right, y up, z forward; camera at the origin).
+        May be an open sheet, have holes, or be many fragments.
+    mode : PrintMode
+        ``solid`` (height grid + walls + flat base) or ``voxel`` (the study's route).
+    params : PrintParams
+        Knobs; the keyword overrides below (a user's job options) take precedence.
+    up : (3,) float64, optional
+        Up direction in camera coordinates (e.g. the rover frame's −z from a camera model).
+        Estimated by a robust plane fit when omitted.
+    print_size_mm : float, optional
+        Longest horizontal side of the print, mm.
+    base_thickness_mm : float, optional
+        Solid route: base thickness below the lowest surface point, mm.  The voxel route makes
+        no base (the study's shell), and records ``base_thickness_mm: None`` in the report.
+    vertical_exaggeration : float, optional
+        Factor applied to heights.
+    voxel_resolution : int, optional
+        Voxel route: cells along the longest bbox side.
+
+    Returns
+    -------
+    PrintableResult
+
+    Raises
+    ------
+    DegenerateGeometryError
+        No faces, non-finite vertices, or no horizontal extent.
+    InputError
+        A non-positive size, thickness, exaggeration or resolution, or an ``up`` pointing away
+        from the camera.
+    NotPrintableError
+        The built solid failed the watertight / volume check.
+    """
+    try:
+        mode = PrintMode(mode)
+    except ValueError:
+        raise InputError(
+            f"unknown print mode {mode!r}; expected one of {[m.value for m in PrintMode]}", mode=str(mode)
+        ) from None
+    size = _positive("print_size_mm", params.print_size_mm if print_size_mm is None else print_size_mm)
+    base = _positive("base_thickness_mm", params.base_thickness_mm if base_thickness_mm is None else base_thickness_mm)
+    exaggeration = _positive(
+        "vertical_exaggeration",
+        params.vertical_exaggeration if vertical_exaggeration is None else vertical_exaggeration,
+    )
+    resolution = params.voxel_resolution if voxel_resolution is None else int(voxel_resolution)
+    if resolution < 8:
+        raise InputError(f"voxel_resolution must be at least 8, got {resolution}", voxel_resolution=resolution)
+    vertices, faces = _checked_surface(mesh)
+    surface = Surface(vertices, faces, mesh.observed, ground_frame(vertices, faces, params, up=up))
+    if mode is PrintMode.solid:
+        result = solid_route(surface, params, size, base, exaggeration)
+    else:
+        result = voxel_route(surface, params, size, exaggeration, resolution)
+    return require_printable(result, mode)
+
+
+def _positive(name: str, value: float) -> float:
+    if not (np.isfinite(value) and value > 0):
+        raise InputError(f"{name} must be a positive finite number, got {value}", **{name: value})
+    return float(value)
+
+
+def _checked_surface(mesh: Mesh) -> tuple[FloatArray, IntArray]:
+    if mesh.n_faces == 0:
+        raise DegenerateGeometryError("completion mesh has no faces", vertices=mesh.n_vertices)
+    vertices = np.asarray(mesh.vertices, dtype=np.float64)
+    faces = np.asarray(mesh.faces, dtype=np.int64)
+    if faces.min() < 0 or faces.max() >= vertices.shape[0]:
+        raise DegenerateGeometryError(
+            "face indices out of range",
+            index_range=[int(faces.min()), int(faces.max())],
+            vertices=int(vertices.shape[0]),
+        )
+    used = vertices[np.unique(faces)]
+    if not np.isfinite(used).all():
+        raise DegenerateGeometryError("completion mesh has non-finite vertices", faces=int(faces.shape[0]))
+    return vertices, faces

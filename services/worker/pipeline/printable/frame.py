@@ -1,0 +1,117 @@
+"""The ground frame both printable routes build on: up, forward and right of the terrain.
+
+Owns :func:`ground_frame` (camera metres → ground metres: a given up vector, or a robust
+plane fit oriented toward the camera; forward = the optical axis projected onto the ground)
+and :class:`Surface`, the checked input surface with its frame that either route receives.
+The study's camera frame (x right, y up, z forward) is left-handed, so the transform has
+``det < 0``: the print is the terrain with its true handedness.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from services.worker.pipeline.checks import check_shape
+from services.worker.pipeline.geometry.mesh import triangle_areas
+from services.worker.pipeline.geometry.transform import affine
+from services.worker.pipeline.params import PrintParams
+from services.worker.pipeline.types import BoolArray, FloatArray, IntArray
+from shared.errors import DegenerateGeometryError, InputError
+
+__all__ = ["Surface", "ground_frame"]
+
+
+@dataclass(frozen=True)
+class Surface:
+    """The checked input surface and its ground frame, handed to either route."""
+
+    vertices: FloatArray  # (n, 3) camera metres
+    faces: IntArray  # (m, 3)
+    observed: BoolArray  # (n,)
+    frame: FloatArray  # (4, 4) camera metres → ground metres
+
+
+def ground_frame(
+    vertices: FloatArray, faces: IntArray, params: PrintParams, *, up: FloatArray | None = None
+) -> FloatArray:
+    """Camera-metres → ground-metres transform: x right, y forward (away from the rover), z up.
+
+    The up axis is ``up`` when given, otherwise the normal of a robust plane fit (area-weighted
+    face centroids, Cauchy-reweighted PCA) oriented toward the camera at the origin.  Forward is
+    the camera's optical axis projected onto the ground plane (the image's up direction when the
+    camera looks straight down), so the print is "seen from the rover".
+
+    Parameters
+    ----------
+    vertices : (n, 3) float64, metres, camera frame
+    faces : (m, 3) int64
+    params : PrintParams
+    up : (3,) float64, optional
+
+    Returns
+    -------
+    transform : (4, 4) float64
+        Homogeneous map; origin at the plane's robust centroid.  ``det < 0`` (the camera frame is
+        left-handed).
+    """
+    tri = vertices[faces]  # (m, 3, 3)
+    centroids = tri.mean(axis=1)
+    areas = triangle_areas(tri)
+    if not np.isfinite(areas).all() or areas.sum() <= 0:
+        raise DegenerateGeometryError("mesh has zero surface area", faces=int(faces.shape[0]))
+    centre, normal = _robust_plane(centroids, areas, params)
+    if up is None:
+        # The camera looks down at terrain, so the camera is on the up side of the ground.
+        up_axis = normal if np.dot(normal, -centre) >= 0 else -normal
+    else:
+        check_shape(np.asarray(up), (3,), "up")
+        up_axis = np.asarray(up, dtype=np.float64)
+        norm = float(np.linalg.norm(up_axis))
+        if not np.isfinite(norm) or norm == 0:
+            raise InputError("up must be a finite non-zero vector", up=up_axis.tolist())
+        up_axis = up_axis / norm
+        # A mast camera may sit below the terrain's centroid (a hillside ahead), but it always sees
+        # some ground beneath it: if nearly all of the surface lies above the camera, up is flipped.
+        heights = centroids @ up_axis  # (m,) height above the camera, metres
+        if np.percentile(heights, 2.0) > 0.0:
+            raise InputError(
+                "up points away from the camera (the camera would be below all of the terrain); pass "
+                "the direction toward the sky",
+                up=up_axis.tolist(),
+            )
+    # The optical axis, or, looking (almost) straight down, the image's up direction (the far
+    # side).  The probes are orthogonal, so when one is near-parallel to up the other is not.
+    forward = _tangent(np.array([0.0, 0.0, 1.0]), up_axis)
+    if np.linalg.norm(forward) < 0.1:
+        forward = _tangent(np.array([0.0, 1.0, 0.0]), up_axis)
+    forward = forward / np.linalg.norm(forward)
+    right = np.cross(up_axis, forward)  # = camera +x in the study's left-handed camera frame
+    rotation = np.vstack([right, forward, up_axis])
+    return affine(rotation, -rotation @ centre)
+
+
+def _robust_plane(points: FloatArray, weights: FloatArray, params: PrintParams) -> tuple[FloatArray, FloatArray]:
+    w = weights / weights.sum()
+    centre = w @ points
+    normal = np.array([0.0, 1.0, 0.0])
+    for _ in range(params.ground_iterations):
+        centre = (w @ points) / w.sum()
+        d = points - centre
+        cov = (d * w[:, None]).T @ d
+        _, vecs = np.linalg.eigh(cov)
+        normal = vecs[:, 0]
+        residual = np.abs(d @ normal)
+        sigma = 1.4826 * float(np.median(residual))
+        if sigma <= 0:
+            break
+        w = weights / (1.0 + (residual / (params.ground_cauchy_scale * sigma)) ** 2)
+    spread = np.linalg.eigvalsh(((points - centre) * (weights / weights.sum())[:, None]).T @ (points - centre))
+    if spread[1] <= 1e-12 * max(spread[2], 1e-300):
+        raise DegenerateGeometryError("surface is a line or a point: no ground plane", eigenvalues=spread.tolist())
+    return centre, normal
+
+
+def _tangent(vector: FloatArray, normal: FloatArray) -> FloatArray:
+    return vector - float(np.dot(vector, normal)) * normal

@@ -1,0 +1,220 @@
+"""The ``solid`` printable route: a height grid over the ground plane, four walls and a flat base.
+
+Owns the route (:func:`solid_route`): rasterise the surface's top onto a regular grid, trim
+footprint edges that are mostly empty, fill the holes with a harmonic membrane, and close the
+grid into one manifold by index arithmetic (:func:`heightfield_solid`).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy import sparse
+from scipy.sparse.linalg import spsolve
+
+from services.worker.pipeline.checks import check_shape
+from services.worker.pipeline.geometry.raster import rasterize_top
+from services.worker.pipeline.geometry.transform import affine, apply_transform
+from services.worker.pipeline.geometry.verdict import check_printable
+from services.worker.pipeline.params import PrintParams
+from services.worker.pipeline.printable.frame import Surface
+from services.worker.pipeline.printable.verdict import PrintableResult
+from services.worker.pipeline.types import BoolArray, FloatArray, IntArray, Mesh
+from shared.errors import DegenerateGeometryError
+
+__all__ = ["heightfield_solid", "solid_route"]
+
+
+def solid_route(
+    surface: Surface, params: PrintParams, size: float, base: float, exaggeration: float
+) -> PrintableResult:
+    """Build the height-grid solid of a surface.
+
+    Parameters
+    ----------
+    surface : Surface
+        Checked surface (camera metres) and its ground frame.
+    params : PrintParams
+    size : float
+        Longest horizontal side of the print, mm.
+    base : float
+        Base thickness below the lowest surface point, mm.
+    exaggeration : float
+        Factor applied to heights.
+
+    Returns
+    -------
+    PrintableResult
+        Top nodes first (row-major over ``grid_shape``), then walls and base; the report adds
+        ``grid_shape``, ``cell_mm``, ``filled_fraction`` and ``footprint_m`` to the verdict.
+    """
+    vertices, faces, observed, frame = surface.vertices, surface.faces, surface.observed, surface.frame
+    ground = apply_transform(frame, vertices)
+    lo, hi = ground[:, :2].min(axis=0), ground[:, :2].max(axis=0)
+    lo, hi = _trim_footprint(ground, faces, lo, hi, params)
+    extent = hi - lo
+    cell = float(extent.max()) / params.solid_grid_cells
+    shape = (int(round(extent[1] / cell)) + 1, int(round(extent[0] / cell)) + 1)  # (ny, nx)
+    if min(shape) < 2:
+        raise DegenerateGeometryError(
+            "terrain footprint is too narrow for a height grid", extent_m=extent.tolist(), grid=shape
+        )
+    heights, under, weights = rasterize_top(ground, faces, lo, cell, shape)
+    covered = under >= 0
+    filled = _harmonic_fill(heights, covered)
+    scale = size / (cell * (max(shape) - 1))
+    h_min = float(filled.min())
+    top_mm = (filled - h_min) * scale * exaggeration + base
+    sol_vertices, sol_faces = heightfield_solid(top_mm, cell * scale)
+
+    transform = affine(np.diag([scale, scale, scale * exaggeration]), np.array([-lo[0] * scale, -lo[1] * scale, 0.0]))
+    transform[2, 3] = base - h_min * scale * exaggeration
+    transform = transform @ frame
+    # Each covered node takes the flag of the nearest corner of the triangle above it (the
+    # largest barycentric weight); filled nodes have no surface and are inferred.
+    sol_observed = np.zeros(sol_vertices.shape[0], dtype=bool)
+    corner = np.argmax(weights[covered], axis=1)
+    top_observed = np.zeros(shape, dtype=bool)
+    top_observed[covered] = observed[faces[under[covered], corner]]
+    sol_observed[: covered.size] = top_observed.ravel()
+    out = Mesh(sol_vertices, sol_faces, sol_observed, meta={"units": "mm", "route": "solid"})
+    report = check_printable(sol_vertices, sol_faces)
+    report.update(
+        route="solid",
+        grid_shape=[int(s) for s in shape],
+        cell_mm=cell * scale,
+        filled_fraction=float(1.0 - covered.mean()),
+        base_thickness_mm=base,
+        vertical_exaggeration=exaggeration,
+        footprint_m=extent.tolist(),
+    )
+    return PrintableResult(out, report, transform)
+
+
+def _trim_footprint(
+    ground: FloatArray, faces: IntArray, lo: FloatArray, hi: FloatArray, params: PrintParams
+) -> tuple[FloatArray, FloatArray]:
+    """Shrink the footprint rectangle while an edge row/column is mostly empty.
+
+    Strays and wedge tips would otherwise stretch the print over invented terrain.
+    """
+    extent = hi - lo
+    if extent.min() <= 0:
+        raise DegenerateGeometryError("surface has no horizontal extent", extent_m=extent.tolist())
+    cell = float(extent.max()) / params.solid_grid_cells
+    shape = (int(round(extent[1] / cell)) + 1, int(round(extent[0] / cell)) + 1)
+    covered = np.isfinite(rasterize_top(ground, faces, lo, cell, shape)[0])
+    if not covered.any():
+        raise DegenerateGeometryError("surface covers no cell of its footprint grid", grid=shape)
+    r0, r1, c0, c1 = 0, shape[0], 0, shape[1]
+    # Each step drops one row or column; at most ny + nx cheap steps.
+    while r1 - r0 > 2 and c1 - c0 > 2:
+        edges = (
+            covered[r0, c0:c1].mean(),
+            covered[r1 - 1, c0:c1].mean(),
+            covered[r0:r1, c0].mean(),
+            covered[r0:r1, c1 - 1].mean(),
+        )
+        worst = int(np.argmin(edges))
+        if edges[worst] >= params.solid_edge_coverage:
+            break
+        if worst == 0:
+            r0 += 1
+        elif worst == 1:
+            r1 -= 1
+        elif worst == 2:
+            c0 += 1
+        else:
+            c1 -= 1
+    new_lo = lo + cell * np.array([c0, r0])
+    new_hi = lo + cell * np.array([c1 - 1, r1 - 1])
+    return new_lo, np.minimum(new_hi, hi)
+
+
+def _harmonic_fill(heights: FloatArray, known: BoolArray) -> FloatArray:
+    """Fill unknown nodes with the discrete harmonic (membrane) interpolant of the known ones.
+
+    Solves the 4-neighbour Laplace equation on the unknown nodes with the known nodes held fixed
+    (natural boundary at the grid border): smooth, no overshoot beyond the known range.
+    """
+    out = heights.copy()
+    unknown = ~known
+    n_unknown = int(unknown.sum())
+    if n_unknown == 0:
+        return out
+    ny, nx = heights.shape
+    index = np.full(heights.shape, -1, dtype=np.int64)
+    index[unknown] = np.arange(n_unknown)
+    rows, cols = [], []
+    degree = np.zeros(heights.shape)
+    rhs = np.zeros(heights.shape)
+    values = np.where(known, heights, 0.0)
+    for di, dj in ((1, 0), (-1, 0), (0, 1), (0, -1)):
+        # Pairs (p, q) of grid neighbours with p unknown: p gains degree, q joins the row or rhs.
+        p_sl = (slice(max(-di, 0), ny - max(di, 0)), slice(max(-dj, 0), nx - max(dj, 0)))
+        q_sl = (slice(max(di, 0), ny - max(-di, 0)), slice(max(dj, 0), nx - max(-dj, 0)))
+        p_unknown = unknown[p_sl]
+        degree[p_sl] += p_unknown
+        q_idx = index[q_sl]
+        link = p_unknown & (q_idx >= 0)
+        rows.append(index[p_sl][link])
+        cols.append(q_idx[link])
+        rhs[p_sl] += np.where(p_unknown & known[q_sl], values[q_sl], 0.0)
+    r = np.concatenate(rows)
+    c = np.concatenate(cols)
+    diag = degree[unknown]
+    matrix = sparse.csr_matrix(
+        (
+            np.concatenate([diag, -np.ones(r.size)]),
+            (np.concatenate([np.arange(n_unknown), r]), np.concatenate([np.arange(n_unknown), c])),
+        ),
+        shape=(n_unknown, n_unknown),
+    )
+    out[unknown] = spsolve(matrix.tocsc(), rhs[unknown])
+    return out
+
+
+def heightfield_solid(heights: FloatArray, cell: float) -> tuple[FloatArray, IntArray]:
+    """Close a height grid into one watertight solid: top surface, four walls, flat base at z = 0.
+
+    Parameters
+    ----------
+    heights : (ny, nx) float64
+        Top-surface heights, all > 0 (the base is at z = 0).
+    cell : float
+        Node spacing; node (i, j) sits at ``(j * cell, i * cell)``.
+
+    Returns
+    -------
+    vertices : (ny * nx + 2 (nx + ny - 2) + 1, 3) float64
+        Top nodes row-major first, then the wall's bottom loop, then the base centre.
+    faces : (m, 3) int64
+        Outward-facing (counter-clockwise seen from outside).
+
+    Raises
+    ------
+    DegenerateGeometryError
+        A side shorter than 2 nodes or a height ≤ 0 (walls would collapse).
+    """
+    check_shape(heights, ("ny", "nx"), "heights")
+    ny, nx = heights.shape
+    if ny < 2 or nx < 2 or not np.isfinite(heights).all() or heights.min() <= 0:
+        raise DegenerateGeometryError("height grid needs ≥ 2×2 finite nodes above the base", shape=heights.shape)
+    jj, ii = np.meshgrid(np.arange(nx), np.arange(ny))
+    top = np.column_stack([jj.ravel() * cell, ii.ravel() * cell, heights.ravel()])
+    idx = np.arange(ny * nx).reshape(ny, nx)
+    v00, v01 = idx[:-1, :-1].ravel(), idx[:-1, 1:].ravel()
+    v10, v11 = idx[1:, :-1].ravel(), idx[1:, 1:].ravel()
+    top_faces = np.concatenate([np.column_stack([v00, v01, v11]), np.column_stack([v00, v11, v10])])
+    # Border nodes counter-clockwise seen from above, each corner once.
+    loop = np.concatenate([idx[0, :-1], idx[:-1, -1], idx[-1, :0:-1], idx[:0:-1, 0]])
+    n_top, n_loop = ny * nx, loop.size
+    bottom = top[loop] * np.array([1.0, 1.0, 0.0])
+    centre = np.array([[(nx - 1) * cell / 2, (ny - 1) * cell / 2, 0.0]])
+    a, b = loop, np.roll(loop, -1)
+    a_low = n_top + np.arange(n_loop)
+    b_low = np.roll(a_low, -1)
+    walls = np.concatenate([np.column_stack([a, a_low, b]), np.column_stack([b, a_low, b_low])])
+    base = np.column_stack([np.full(n_loop, n_top + n_loop), b_low, a_low])
+    vertices = np.concatenate([top, bottom, centre])
+    faces = np.concatenate([top_faces, walls, base]).astype(np.int64)
+    return vertices, faces
