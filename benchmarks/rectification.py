@@ -32,7 +32,8 @@ from services.worker.pipeline.camera.parsers import load_camera_model
 from services.worker.pipeline.geometry.image import to_grey
 from services.worker.pipeline.inputs import load_image
 from services.worker.pipeline.params import DEFAULT_PARAMS, StereoParams
-from services.worker.pipeline.rectify import RectifiedPair, rectify_pair, vertical_residuals
+from services.worker.pipeline.rectify import RectifiedPair, rectify_pair
+from services.worker.pipeline.rectify.features import vertical_residuals
 from services.worker.pipeline.stereo import compute_disparity
 from shared.schemas import StereoMethod
 

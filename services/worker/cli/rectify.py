@@ -53,7 +53,8 @@ def _run(args: argparse.Namespace) -> int:
     from services.worker.pipeline.camera.parsers import load_camera_model
     from services.worker.pipeline.inputs import load_image
     from services.worker.pipeline.params import DEFAULT_PARAMS
-    from services.worker.pipeline.rectify import rectify_pair, vertical_residuals
+    from services.worker.pipeline.rectify import rectify_pair
+    from services.worker.pipeline.rectify.features import vertical_residuals
 
     if (args.width is None) != (args.height is None):
         raise InputError("--width and --height go together")
