@@ -1,0 +1,152 @@
+"""The pipeline's import graph: pure stages, a geometry leaf, metrics beside the stages.
+
+A static scan of every ``import`` in ``services/worker/pipeline`` (lazy imports inside
+functions and ``TYPE_CHECKING`` blocks included), so the rules hold without importing torch,
+Open3D or anything else: the pipeline imports nothing of the worker layer (rover sources,
+Celery, the CLI), the API (FastAPI) or the process settings (``shared.config``); stages do
+not import the metrics and metrics do not import stages; ``geometry`` is a leaf.
+"""
+
+from __future__ import annotations
+
+import ast
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[2]
+PIPELINE = "services.worker.pipeline"
+
+#: What no pipeline module may import: network I/O, the task queue, the web tier, the CLI and
+#: the process settings (configuration is passed in as typed parameters).
+FORBIDDEN = (
+    "services.worker.sources",
+    "services.worker.tasks",
+    "services.worker.celery_app",
+    "services.worker.cli",
+    "services.api",
+    "celery",
+    "fastapi",
+    "starlette",
+    "shared.config",
+)
+#: Stage modules and packages (numpy in, numpy out), named relative to the pipeline.
+STAGES = (
+    "inputs",
+    "camera",
+    "rectify",
+    "stereo",
+    "learned",
+    "pointcloud",
+    "completion",
+    "printable",
+    "export",
+    "preview",
+)
+#: What the geometry leaf may import from the project besides itself.
+LEAF_ALLOWED = (f"{PIPELINE}.geometry", f"{PIPELINE}.checks", f"{PIPELINE}.types", "shared.errors")
+
+#: Known violations that other work removes (issue 12: the worker layer fetches rover pairs and
+#: passes learned-matcher configuration in). Each is its own case: when one is fixed, its case
+#: passes, strict xfail fails, and the entry is deleted here.
+KNOWN_FORBIDDEN = {
+    f"{PIPELINE}.run": "run.py imports services.worker.sources for rover pairs (issue 12: the worker layer fetches)",
+    **{
+        f"{PIPELINE}.learned{suffix}": "learned/ reads the process Settings (issue 12: configuration is passed in)"
+        for suffix in ("", ".device", ".mccnn", ".psmnet.infer", ".raft.infer", ".weights")
+    },
+}
+
+
+def module_name(path: Path) -> str:
+    """Dotted module name of a file under the repository root (a package is its ``__init__``)."""
+    parts = path.relative_to(ROOT).with_suffix("").parts
+    return ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
+
+
+def imported_names(source: str, module: str, *, is_package: bool = False) -> set[str]:
+    """Every dotted name a module's source imports, wherever the import statement stands.
+
+    ``from a.b import c`` yields ``a.b`` and ``a.b.c`` (``c`` may be a module); relative imports
+    are resolved against ``module``.
+    """
+    names: set[str] = set()
+    for node in ast.walk(ast.parse(source)):
+        if isinstance(node, ast.Import):
+            names.update(alias.name for alias in node.names)
+        elif isinstance(node, ast.ImportFrom):
+            base = node.module or ""
+            if node.level:
+                package = module.split(".") if is_package else module.split(".")[:-1]
+                package = package[: len(package) - (node.level - 1)]
+                base = ".".join([*package, base] if base else package)
+            names.add(base)
+            names.update(f"{base}.{alias.name}" for alias in node.names)
+    return names
+
+
+def within(name: str, prefixes: tuple[str, ...]) -> bool:
+    return any(name == p or name.startswith(p + ".") for p in prefixes)
+
+
+def pipeline_modules() -> dict[str, set[str]]:
+    out = {}
+    for path in sorted((ROOT / "services" / "worker" / "pipeline").rglob("*.py")):
+        name = module_name(path)
+        out[name] = imported_names(path.read_text(encoding="utf-8"), name, is_package=path.name == "__init__.py")
+    return out
+
+
+MODULES = pipeline_modules()
+
+
+def in_part(module: str, parts: tuple[str, ...]) -> bool:
+    return within(module, tuple(f"{PIPELINE}.{p}" for p in parts))
+
+
+def test_scanner_sees_lazy_relative_and_from_imports() -> None:
+    source = (
+        "from . import stereo\n"
+        "import numpy as np\n"
+        "def f():\n"
+        "    from services.worker import sources\n"
+        "    import shared.config\n"
+    )
+    names = imported_names(source, f"{PIPELINE}.run")
+    assert {f"{PIPELINE}.stereo", "services.worker.sources", "shared.config", "numpy"} <= names
+    assert within("services.worker.sources.fetch", FORBIDDEN) and not within("services.worker.sourcesx", FORBIDDEN)
+    # The scan covers the real tree: the stages and the leaf are all there.
+    for part in (*STAGES, "geometry", "metrics", "run"):
+        assert any(in_part(m, (part,)) for m in MODULES), part
+
+
+@pytest.mark.parametrize(
+    "module",
+    [
+        pytest.param(m, marks=pytest.mark.xfail(strict=True, reason=KNOWN_FORBIDDEN[m])) if m in KNOWN_FORBIDDEN else m
+        for m in MODULES
+    ],
+)
+def test_pipeline_imports_no_worker_layer_api_or_settings(module: str) -> None:
+    assert sorted(n for n in MODULES[module] if within(n, FORBIDDEN)) == []
+
+
+def test_known_violations_are_still_pipeline_modules() -> None:
+    # A known violation whose module was moved or deleted must leave the list, not linger.
+    assert set(KNOWN_FORBIDDEN) <= set(MODULES)
+
+
+@pytest.mark.parametrize("module", [m for m in MODULES if in_part(m, STAGES)])
+def test_stages_do_not_import_the_metrics(module: str) -> None:
+    assert sorted(n for n in MODULES[module] if in_part(n, ("metrics",))) == []
+
+
+@pytest.mark.parametrize("module", [m for m in MODULES if in_part(m, ("metrics",))])
+def test_metrics_do_not_import_stages_or_the_job(module: str) -> None:
+    assert sorted(n for n in MODULES[module] if in_part(n, (*STAGES, "run"))) == []
+
+
+@pytest.mark.parametrize("module", [m for m in MODULES if in_part(m, ("geometry",))])
+def test_geometry_is_a_leaf(module: str) -> None:
+    project = [n for n in MODULES[module] if within(n, ("services", "shared", "benchmarks"))]
+    assert sorted(n for n in project if not within(n, LEAF_ALLOWED)) == []
