@@ -17,6 +17,7 @@ from xml.sax.saxutils import escape, quoteattr
 import numpy as np
 
 from services.worker.pipeline.checks import check_shape
+from services.worker.pipeline.geometry.mesh import triangle_normals
 from services.worker.pipeline.types import FloatArray, IntArray, Mesh
 from shared.errors import DegenerateGeometryError, InputError
 
@@ -91,7 +92,7 @@ def write_stl(path: str | Path, mesh: Mesh) -> None:
     """
     _require_faces(mesh)
     tri = mesh.vertices[mesh.faces]  # (m, 3, 3)
-    normals = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    normals = triangle_normals(tri)
     length = np.linalg.norm(normals, axis=1, keepdims=True)
     normals = np.divide(normals, length, out=np.zeros_like(normals), where=length > 0)
     record = np.dtype([("normal", "<f4", 3), ("tri", "<f4", (3, 3)), ("attr", "<u2")])

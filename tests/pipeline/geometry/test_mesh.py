@@ -1,10 +1,20 @@
-"""Mesh geometry: the inferred share of a terrain top."""
+"""Mesh geometry: integrals, normals and components of boxes and spheres, the inferred share of a terrain top."""
 
 from __future__ import annotations
 
+import numpy as np
 import pytest
+import trimesh
 
-from services.worker.pipeline.geometry.mesh import terrain_inferred_fraction
+from services.worker.pipeline.geometry.mesh import (
+    component_summary,
+    largest_component,
+    signed_volume,
+    terrain_inferred_fraction,
+    triangle_areas,
+    triangle_normals,
+)
+from shared.errors import DegenerateGeometryError
 from tests.utils.meshes import terrain_block
 
 
@@ -14,3 +24,34 @@ def test_inferred_fraction_is_by_top_area():
     fraction = terrain_inferred_fraction(terrain_block(observed_left_of=5.0))
     assert fraction == pytest.approx(1 - 5.5 / 20)
     assert terrain_inferred_fraction(terrain_block(observed_left_of=-1.0)) == 1.0
+
+
+def box(extents: tuple[float, float, float], offset: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+    mesh = trimesh.creation.box(extents=extents)
+    return np.asarray(mesh.vertices) + [offset, 0.0, 0.0], np.asarray(mesh.faces, dtype=np.int64)
+
+
+def test_box_integrals_and_outward_normals():
+    vertices, faces = box((10.0, 20.0, 5.0))
+    tri = vertices[faces]
+    assert signed_volume(vertices, faces) == pytest.approx(1000.0)
+    assert signed_volume(vertices, faces[:, ::-1]) == pytest.approx(-1000.0)
+    assert triangle_areas(tri).sum() == pytest.approx(2 * (10 * 20 + 10 * 5 + 20 * 5))
+    normals = triangle_normals(tri)
+    assert np.linalg.norm(normals, axis=1) == pytest.approx(2 * triangle_areas(tri))
+    assert (np.einsum("ij,ij->i", normals, tri.mean(axis=1)) > 0).all()  # outward from the centre
+
+
+def test_components_of_two_boxes_and_of_nothing():
+    small_v, small_f = box((1.0, 1.0, 1.0))
+    sphere = trimesh.creation.icosphere(subdivisions=1)  # 80 faces against the box's 12
+    big_v, big_f = np.asarray(sphere.vertices) + [5.0, 0.0, 0.0], np.asarray(sphere.faces, dtype=np.int64)
+    vertices = np.concatenate([small_v, big_v])
+    faces = np.concatenate([small_f, big_f + len(small_v)])
+    components, lcc = component_summary(faces, len(vertices))
+    assert components == 2 and lcc == pytest.approx(len(big_f) / len(faces))
+    kept_v, kept_f = largest_component(vertices, faces)
+    assert len(kept_f) == len(big_f) and len(kept_v) == len(big_v) and kept_f.max() == len(kept_v) - 1
+    assert component_summary(np.zeros((0, 3), dtype=np.int64), 0) == (0, 0.0)
+    with pytest.raises(DegenerateGeometryError):
+        largest_component(vertices, np.zeros((0, 3), dtype=np.int64))

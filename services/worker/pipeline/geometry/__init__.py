@@ -14,6 +14,7 @@ from services.worker.pipeline.geometry.mesh import (
     largest_component,
     signed_volume,
     triangle_areas,
+    triangle_normals,
 )
 from services.worker.pipeline.geometry.raster import expand_counts, rasterize_top
 from services.worker.pipeline.geometry.transform import affine, apply_transform
@@ -33,4 +34,5 @@ __all__ = [
     "signed_volume",
     "to_grey",
     "triangle_areas",
+    "triangle_normals",
 ]

@@ -1,9 +1,9 @@
 """Triangle-mesh geometry shared by stages and metrics: areas, signed volume, components.
 
 Owns face connectivity (:func:`face_components`, :func:`component_summary`,
-:func:`largest_component`) and the area integrals routes, the preview and the metrics share
-(:func:`triangle_areas`, :func:`signed_volume`, :func:`terrain_inferred_fraction`).  A leaf:
-numpy and scipy only.
+:func:`largest_component`) and the triangle integrals that the routes, the preview, the
+exporters and the metrics share (:func:`triangle_normals`, :func:`triangle_areas`,
+:func:`signed_volume`, :func:`terrain_inferred_fraction`).  A leaf: numpy and scipy only.
 """
 
 from __future__ import annotations
@@ -23,7 +23,25 @@ __all__ = [
     "signed_volume",
     "terrain_inferred_fraction",
     "triangle_areas",
+    "triangle_normals",
 ]
+
+
+def triangle_normals(tri: FloatArray) -> FloatArray:
+    """Area-weighted normal of each triangle: (b − a) × (c − a), of length twice its area.
+
+    Parameters
+    ----------
+    tri : (m, 3, 3) float64
+        Corner positions ``(a, b, c)``, e.g. ``vertices[faces]``.
+
+    Returns
+    -------
+    normals : (m, 3) float64
+        Pointing to the side from which the corners run counter-clockwise (right-handed).
+    """
+    normals: FloatArray = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    return normals
 
 
 def triangle_areas(tri: FloatArray) -> FloatArray:
@@ -39,7 +57,7 @@ def triangle_areas(tri: FloatArray) -> FloatArray:
     areas : (m,) float64
         Square units of the positions.
     """
-    areas: FloatArray = 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
+    areas: FloatArray = 0.5 * np.linalg.norm(triangle_normals(tri), axis=1)
     return areas
 
 
@@ -151,7 +169,7 @@ def terrain_inferred_fraction(mesh: Mesh) -> float:
     if mesh.n_faces == 0:
         return 0.0
     tri = mesh.vertices[mesh.faces]  # (m, 3, 3)
-    normal_z2 = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])  # 2·area·n
+    normal_z2 = triangle_normals(tri)  # 2·area·n
     area = 0.5 * np.linalg.norm(normal_z2, axis=1)
     top = normal_z2[:, 2] > 0
     total = float(area[top].sum())
