@@ -86,15 +86,27 @@ class Settings(BaseSettings):
     visibility_timeout_s: int = Field(
         default=3600,
         gt=0,
-        description="Redis redelivers an unacknowledged job after this long: it must exceed the longest job, "
-        "or a slow job would run twice.",
+        description="Redis redelivers an unacknowledged message after this long.  Only a fallback now: a lost "
+        "worker's job is requeued when its lease lapses, and a redelivery of a job a live worker holds is "
+        "dropped, so a job longer than this still runs once; an hour keeps such duplicate deliveries rare.",
+    )
+    job_lease_s: float = Field(
+        default=15.0,
+        gt=0,
+        description="A running job's lease, renewed at every worker heartbeat: a worker silent this long is "
+        "taken for lost and its job requeued (the detection window).  Three heartbeat periods: one missed or "
+        "late beat (a busy host, a Redis failover) does not requeue a live worker's job.",
     )
     worker_concurrency: int = Field(default=1, ge=1, le=64, description="Jobs one worker runs at once.")
     worker_max_tasks_per_child: int = Field(
         default=50, ge=1, description="Recycle a worker child after this many jobs (bounds leaked native memory)."
     )
     worker_heartbeat_s: float = Field(
-        default=5.0, gt=0, description="Heartbeat period of a worker; /readyz counts workers seen within 3 periods."
+        default=5.0,
+        gt=0,
+        description="Heartbeat period of a worker; /readyz counts workers seen within 3 periods.  Each beat also "
+        "renews the worker's job leases and reaps lapsed ones, so a lost worker's job resumes within "
+        "`job_lease_s` + one period (20 s by default).",
     )
     gpu_fallback_to_cpu: bool = Field(
         default=True,
@@ -134,12 +146,16 @@ class Settings(BaseSettings):
         return value
 
     @model_validator(mode="after")
-    def _visibility_above_longest_job(self) -> Settings:
-        longest = self.job_time_limit_s + self.job_kill_grace_s
-        if self.visibility_timeout_s <= longest:
+    def _consistent(self) -> Settings:
+        if self.job_lease_s < 2 * self.worker_heartbeat_s:
             raise ValueError(
-                f"visibility_timeout_s ({self.visibility_timeout_s}) must exceed the longest job "
-                f"({longest} s = job_time_limit_s + job_kill_grace_s), or slow jobs are delivered twice"
+                f"job_lease_s ({self.job_lease_s}) must be at least two heartbeat periods "
+                f"(2 x worker_heartbeat_s = {2 * self.worker_heartbeat_s}), or one late beat requeues a live job"
+            )
+        if self.visibility_timeout_s <= self.job_lease_s:
+            raise ValueError(
+                f"visibility_timeout_s ({self.visibility_timeout_s}) must exceed job_lease_s ({self.job_lease_s}): "
+                "the broker's redelivery is the fallback, the lease the first response"
             )
         if self.artifact_backend == "s3" and not self.s3_bucket:
             raise ValueError("artifact_backend 's3' needs s3_bucket")

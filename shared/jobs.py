@@ -4,7 +4,15 @@ A job is one Redis hash ``<prefix>:job:<id>`` that expires ``job_retention_s`` a
 indexed newest-first in the sorted set ``<prefix>:jobs`` (score = creation time).  Status changes
 are compare-and-set Lua scripts, so the API's cancel and the worker's progress never overwrite
 each other: a record leaves a final state never, and ``running`` is entered only from
-``queued`` or ``running`` (a redelivered job after its worker died).
+``queued`` or from ``running`` whose lease lapsed.
+
+Leases (docs/RELIABILITY.md, "A lost worker"): a worker that claims a job holds a lease on it, an
+entry of the sorted set ``<prefix>:leases`` (score = expiry), which its main process renews at
+every heartbeat while the job runs.  A lease that lapses means the worker is dead or cut off; any
+worker's reaper then moves the job back to ``queued`` with its ``dispatch`` number raised by one
+and sends a new message.  Every attempt is fenced by its number: progress, cancel checks and the
+final status of a superseded attempt are refused, and a message whose dispatch number is below
+the record's (the broker's late redelivery of the first message) is dropped.
 
 Pure redis-py: the API imports this module, so nothing here may pull in the pipeline.
 """
@@ -44,19 +52,86 @@ JOB_PATH = "/v1/jobs/{job_id}"
 _FINAL = ",".join(s.value for s in JobStatus if s.final)
 
 # KEYS[1] = job hash.  ARGV[1] = comma-separated statuses the job may be in, ARGV[2] = field to
-# increment by one ('' for none), ARGV[3..] = field/value pairs to set.  Returns 1 when applied.
+# increment by one ('' for none), ARGV[3] = fence field ('' for none) that must equal ARGV[4]
+# (a running job claimed without a lease passes a lease fence), ARGV[5..] = field/value pairs to
+# set.  Returns 1 when applied.
 _TRANSITION = """
 local status = redis.call('HGET', KEYS[1], 'status')
 if not status then return 0 end
+if ARGV[3] ~= '' then
+  local held = redis.call('HGET', KEYS[1], ARGV[3])
+  if held ~= ARGV[4] and not (ARGV[3] == 'lease' and not held and status == 'running') then return 0 end
+end
 for allowed in string.gmatch(ARGV[1], '[^,]+') do
   if allowed == status then
     if ARGV[2] ~= '' then redis.call('HINCRBY', KEYS[1], ARGV[2], 1) end
-    if #ARGV > 2 then redis.call('HSET', KEYS[1], unpack(ARGV, 3)) end
+    if #ARGV > 4 then redis.call('HSET', KEYS[1], unpack(ARGV, 5)) end
     return 1
   end
 end
 return 0
 """
+
+# Lease times are Redis's own clock (TIME), so workers' clocks may disagree.
+_REDIS_NOW = "local t = redis.call('TIME') local now = tonumber(t[1]) + tonumber(t[2]) / 1000000"
+
+# Claim a job for one attempt.  KEYS[1] = job hash, KEYS[2] = leases.  ARGV[1] = the message's
+# dispatch number, ARGV[2] = lease holder (worker instance), ARGV[3] = worker name, ARGV[4] = the
+# worker's clock (for started_at), ARGV[5] = lease seconds, ARGV[6] = job id.  Returns
+# {outcome, n}: {1, attempt} claimed, {0, 0} unknown, {-1, 0} final, {-2, dispatch} stale
+# message, {-3, 0} held by a live lease.
+_CLAIM = (
+    _REDIS_NOW
+    + """
+local status = redis.call('HGET', KEYS[1], 'status')
+if not status then return {0, 0} end
+if status ~= 'queued' and status ~= 'running' then return {-1, 0} end
+local current = tonumber(redis.call('HGET', KEYS[1], 'dispatch') or '1')
+local dispatch = tonumber(ARGV[1])
+if dispatch < current then return {-2, current} end
+if status == 'running' then
+  local expiry = redis.call('ZSCORE', KEYS[2], ARGV[6])
+  if expiry and tonumber(expiry) > now then return {-3, 0} end
+end
+local attempt = redis.call('HINCRBY', KEYS[1], 'attempts', 1)
+redis.call('HSET', KEYS[1], 'status', 'running', 'started_at', ARGV[4], 'updated_at', ARGV[4],
+  'worker', ARGV[3], 'lease', ARGV[2], 'dispatch', tostring(math.max(dispatch, current)))
+redis.call('ZADD', KEYS[2], now + tonumber(ARGV[5]), ARGV[6])
+return {1, attempt}
+"""
+)
+
+# Renew a lease.  KEYS[1] = job hash, KEYS[2] = leases.  ARGV[1] = holder, ARGV[2] = lease
+# seconds, ARGV[3] = job id.  Returns 1 when the holder still runs the job.
+_RENEW = (
+    _REDIS_NOW
+    + """
+if redis.call('HGET', KEYS[1], 'status') == 'running' and redis.call('HGET', KEYS[1], 'lease') == ARGV[1] then
+  redis.call('ZADD', KEYS[2], now + tonumber(ARGV[2]), ARGV[3])
+  return 1
+end
+return 0
+"""
+)
+
+# Requeue a job whose lease lapsed.  KEYS[1] = job hash, KEYS[2] = leases, KEYS[3] = outbox.
+# ARGV[1] = job id, ARGV[2] = the worker's clock (updated_at).  Returns the new dispatch number,
+# or 0 when nothing was due.
+_REAP = (
+    _REDIS_NOW
+    + """
+local expiry = redis.call('ZSCORE', KEYS[2], ARGV[1])
+if not expiry or tonumber(expiry) > now then return 0 end
+redis.call('ZREM', KEYS[2], ARGV[1])
+if redis.call('HGET', KEYS[1], 'status') ~= 'running' then return 0 end
+local dispatch = tonumber(redis.call('HGET', KEYS[1], 'dispatch') or '1') + 1
+redis.call('HSET', KEYS[1], 'status', 'queued', 'dispatch', tostring(dispatch), 'percent', '0',
+  'updated_at', ARGV[2])
+redis.call('HDEL', KEYS[1], 'lease', 'worker', 'stage')
+redis.call('ZADD', KEYS[3], now, ARGV[1])
+return dispatch
+"""
+)
 
 # KEYS[1] = an owner's unfinished jobs (sorted set, score = admission time).  ARGV[1] = quota,
 # ARGV[2] = job id, ARGV[3] = job-key prefix, ARGV[4] = now, ARGV[5] = seconds an admitted id may
@@ -88,8 +163,12 @@ def _now() -> float:
     return time.time()
 
 
-def _stamp(ts: float | None) -> datetime | None:
-    return None if ts is None else datetime.fromtimestamp(ts, tz=UTC)
+class AttemptSuperseded(Exception):
+    """Raised in an attempt that lost its lease: another attempt owns the job now; stop, publish nothing."""
+
+    def __init__(self, job_id: str, attempt: int) -> None:
+        super().__init__(f"job {job_id}: attempt {attempt} was superseded")
+        self.job_id, self.attempt = job_id, attempt
 
 
 class StoredArtifact(BaseModel):
@@ -126,6 +205,10 @@ class JobRecord(BaseModel):
     artifacts: list[StoredArtifact] = Field(default_factory=list)
     owner: str | None = None
     worker: str | None = None
+    #: How many messages were sent for the job (1 + requeues after a lost worker).
+    dispatch: int = 1
+    #: Worker instance holding the lease while ``running``.
+    lease: str | None = None
 
     def to_hash(self) -> dict[str, str]:
         """Flatten to Redis hash fields (JSON for nested values, '' for None)."""
@@ -179,6 +262,26 @@ class JobRecord(BaseModel):
         )
 
 
+class Claim(BaseModel):
+    """What :meth:`JobStore.claim` decided about one delivered message."""
+
+    model_config = ConfigDict(frozen=True)
+
+    #: ``claimed``; else why the message is dropped: ``unknown``, ``final``, ``stale`` (an older
+    #: dispatch than the record's) or ``leased`` (a live worker runs the job).
+    outcome: str
+    record: JobRecord | None = None
+
+    @property
+    def attempt(self) -> int:
+        """The attempt number this claim runs as (0 when not claimed)."""
+        return 0 if self.record is None else self.record.attempts
+
+
+def _stamp(ts: float | None) -> datetime | None:
+    return None if ts is None else datetime.fromtimestamp(ts, tz=UTC)
+
+
 class JobStore:
     """Job records, the job index and worker heartbeats in one Redis database.
 
@@ -198,6 +301,9 @@ class JobStore:
         self.prefix = prefix
         self._transition = client.register_script(_TRANSITION)
         self._admit = client.register_script(_ADMIT)
+        self._claim = client.register_script(_CLAIM)
+        self._renew = client.register_script(_RENEW)
+        self._reap = client.register_script(_REAP)
 
     @classmethod
     def from_settings(cls, settings: Settings) -> JobStore:
@@ -271,8 +377,10 @@ class JobStore:
         records = [JobRecord.from_hash(d) for d in pipe.execute() if d]
         return records, total
 
-    def _apply(self, job_id: str, allowed: str, fields: dict[str, Any], incr: str = "") -> bool:
-        args: list[Any] = [allowed, incr]
+    def _apply(
+        self, job_id: str, allowed: str, fields: dict[str, Any], incr: str = "", fence: tuple[str, Any] | None = None
+    ) -> bool:
+        args: list[Any] = [allowed, incr, *(("", "") if fence is None else (fence[0], str(fence[1])))]
         fields = {**fields, "updated_at": _now()}
         for key, value in fields.items():
             args += [key, json.dumps(value) if isinstance(value, (bool, list, dict)) else str(value)]
@@ -286,9 +394,10 @@ class JobStore:
             return None
         return self.get(job_id)
 
-    def progress(self, job_id: str, stage: str, percent: float) -> bool:
-        """Record the current stage and percent of a running job."""
-        return self._apply(job_id, "running", {"stage": stage, "percent": round(percent, 2)})
+    def progress(self, job_id: str, stage: str, percent: float, *, attempt: int | None = None) -> bool:
+        """Record the current stage and percent of a running job (of ``attempt`` only, when given)."""
+        fence = None if attempt is None else ("attempts", attempt)
+        return self._apply(job_id, "running", {"stage": stage, "percent": round(percent, 2)}, fence=fence)
 
     def finish(
         self,
@@ -297,8 +406,14 @@ class JobStore:
         *,
         error: JobError | None = None,
         artifacts: list[StoredArtifact] | None = None,
+        attempt: int | None = None,
+        lease: str | None = None,
     ) -> bool:
-        """Move a running job to a final state; False when it already was final."""
+        """Move a running job to a final state; False when it already was final.
+
+        ``attempt`` (the number :meth:`claim` gave) or ``lease`` (the worker instance) fences the
+        change: a superseded attempt, or a worker that no longer holds the job, changes nothing.
+        """
         if not status.final:
             raise ValueError(f"{status} is not a final status")
         fields: dict[str, Any] = {"status": status.value, "finished_at": _now()}
@@ -308,7 +423,8 @@ class JobStore:
             fields |= {"error_code": error.code, "error_detail": error.detail}
         if artifacts is not None:
             fields["artifacts"] = [a.model_dump() for a in artifacts]
-        return self._apply(job_id, "queued,running", fields)
+        fence = ("attempts", attempt) if attempt is not None else None if lease is None else ("lease", lease)
+        return self._apply(job_id, "queued,running", fields, fence=fence)
 
     def request_cancel(self, job_id: str) -> JobRecord | None:
         """Cancel a queued job now, or flag a running one; the record after, None when unknown."""
@@ -330,6 +446,85 @@ class JobStore:
     def cancel_requested(self, job_id: str) -> bool:
         """Return True when a client asked to cancel (read at every stage boundary)."""
         return self.redis.hget(self._job_key(job_id), "cancel_requested") == "true"
+
+    # --- leases -----------------------------------------------------------------------------
+    def _lease_keys(self) -> tuple[str, str]:
+        return f"{self.prefix}:leases", f"{self.prefix}:redispatch"
+
+    def claim(self, job_id: str, *, worker: str, holder: str, dispatch: int, lease_s: float) -> Claim:
+        """Claim the job for a new attempt under a lease of ``lease_s`` seconds held by ``holder``.
+
+        Parameters
+        ----------
+        worker : str
+            Worker node name (recorded on the job, shown to clients).
+        holder : str
+            The worker instance that renews the lease (unique per process start).
+        dispatch : int
+            The dispatch number the message carries (1 for the API's own message).
+        lease_s : float
+            Seconds the lease lasts unless renewed.
+        """
+        leases, _ = self._lease_keys()
+        outcome, _n = self._claim(
+            keys=[self._job_key(job_id), leases], args=[dispatch, holder, worker, repr(_now()), lease_s, job_id]
+        )
+        names = {1: "claimed", 0: "unknown", -1: "final", -2: "stale", -3: "leased"}
+        name = names[int(outcome)]
+        return Claim(outcome=name, record=self.get(job_id) if name == "claimed" else None)
+
+    def renew(self, job_id: str, holder: str, lease_s: float) -> bool:
+        """Extend ``holder``'s lease on a running job; False when the job is no longer its own."""
+        leases, _ = self._lease_keys()
+        return bool(self._renew(keys=[self._job_key(job_id), leases], args=[holder, lease_s, job_id]))
+
+    def superseded(self, job_id: str, attempt: int) -> bool:
+        """Return True when ``attempt`` no longer runs the job (a later attempt claimed it, or it was requeued)."""
+        status, attempts = self.redis.hmget(self._job_key(job_id), ["status", "attempts"])
+        return status != JobStatus.running.value or attempts != str(attempt)
+
+    def redis_now(self) -> float:
+        """Redis's clock, seconds since the epoch (the clock leases are kept in)."""
+        sec, usec = self.redis.time()
+        return float(sec) + float(usec) / 1e6
+
+    def reap(self) -> list[tuple[str, int]]:
+        """Requeue every running job whose lease lapsed; return ``(job id, new dispatch)`` pairs.
+
+        Atomic per job: of several reapers racing on one job, exactly one gets it.  Each requeued
+        job waits in the outbox until :meth:`dispatched` confirms its message was sent.
+        """
+        leases, outbox = self._lease_keys()
+        due: list[str] = self.redis.zrangebyscore(leases, "-inf", self.redis_now())  # type: ignore[assignment]
+        out = []
+        for job_id in due:
+            dispatch = int(self._reap(keys=[self._job_key(job_id), leases, outbox], args=[job_id, repr(_now())]))
+            if dispatch:
+                out.append((job_id, dispatch))
+        return out
+
+    def undispatched(self, older_than_s: float) -> list[tuple[JobRecord, int]]:
+        """Requeued jobs whose message was not confirmed sent ``older_than_s`` ago (their reaper died)."""
+        _, outbox = self._lease_keys()
+        cutoff = self.redis_now() - older_than_s
+        ids: list[str] = self.redis.zrangebyscore(outbox, "-inf", cutoff)  # type: ignore[assignment]
+        out = []
+        for job_id in ids:
+            record = self.get(job_id)
+            if record is None or record.status is not JobStatus.queued:
+                self.redis.zrem(outbox, job_id)
+            else:
+                out.append((record, record.dispatch))
+        return out
+
+    def lease_expiry(self, job_id: str) -> float | None:
+        """When the job's lease lapses (Redis clock), None when it holds none."""
+        score = self.redis.zscore(self._lease_keys()[0], job_id)
+        return None if score is None else float(score)
+
+    def dispatched(self, job_id: str) -> None:
+        """Confirm the requeued job's message was handed to the broker."""
+        self.redis.zrem(self._lease_keys()[1], job_id)
 
     # --- workers ----------------------------------------------------------------------------
     # Heartbeats live in one hash (payloads) and one sorted set (expiry times), so finding the

@@ -2,8 +2,9 @@
 
 ``python -m celery -A services.worker.celery_app worker --queues cpu`` starts a worker (the
 compose file's command).  Besides running tasks, each worker process keeps a heartbeat key in
-Redis (``/readyz`` counts them and the API routes GPU jobs by the queues they announce), and
-each pool child imports the pipeline once at start, not on its first job.
+Redis (``/readyz`` counts them and the API routes GPU jobs by the queues they announce), renews
+the leases of the jobs it runs and requeues those of lost workers (services/worker/reaper.py),
+and each pool child imports the pipeline once at start, not on its first job.
 """
 
 from __future__ import annotations
@@ -18,8 +19,9 @@ from typing import Any
 
 from celery import Celery, signals
 
+from services.worker.reaper import INSTANCE, LeaseKeeper
 from shared.config import get_settings
-from shared.jobs import CPU_QUEUE, JobStore, celery_config
+from shared.jobs import CPU_QUEUE, TASK_NAME, JobStore, celery_config
 from shared.storage import LocalArtifactStore, store_from_settings
 
 logger = logging.getLogger("marsprint.worker")
@@ -53,8 +55,10 @@ class Heartbeat:
         *,
         housekeeping: Callable[[], None] | None = None,
         housekeeping_every_s: float = 3600.0,
+        on_beat: Callable[[], object] | None = None,
     ) -> None:
         self.jobs, self.name, self.info, self.period_s = jobs, name, info, period_s
+        self.on_beat = on_beat
         self.housekeeping, self.housekeeping_every_s = housekeeping, housekeeping_every_s
         self._last_housekeeping = float("-inf")
         self._stop = threading.Event()
@@ -66,11 +70,16 @@ class Heartbeat:
         self._thread.start()
 
     def beat(self) -> None:
-        """Write the key once (Redis errors are logged; the next beat retries)."""
+        """Write the key once, then run ``on_beat`` (errors are logged; the next beat retries)."""
         try:
             self.jobs.heartbeat(self.name, self.info, ttl_s=3 * self.period_s)
         except Exception as exc:  # noqa: BLE001 - a beat must never kill the worker
             logger.warning("heartbeat failed: %s", exc)
+        if self.on_beat is not None:
+            try:
+                self.on_beat()
+            except Exception as exc:  # noqa: BLE001 - nor may the lease upkeep
+                logger.warning("lease upkeep failed: %s", exc)
 
     def _run(self) -> None:
         self.tidy()
@@ -113,14 +122,27 @@ def prune_artifacts() -> None:
             logger.info("pruned %d expired job directories", len(removed))
 
 
+def _send_dispatch(payload: dict[str, Any], queue: str, job_id: str, dispatch: int) -> None:
+    # The task id stays the job id (the failure handler and `celery inspect` rely on it).
+    app.send_task(TASK_NAME, args=[payload], kwargs={"dispatch": dispatch}, queue=queue, task_id=job_id)
+
+
 @signals.worker_ready.connect  # type: ignore[untyped-decorator]
 def _start_heartbeat(sender: Any = None, **_: Any) -> None:
     global _heartbeat
     queues = sorted(sender.app.amqp.queues.consume_from) if sender is not None else [CPU_QUEUE]
     name = getattr(sender, "hostname", None) or f"celery@{socket.gethostname()}"
-    info = {"name": name, "queues": queues, "pid": os.getpid(), "concurrency": settings.worker_concurrency}
+    info = {
+        "name": name,
+        "queues": queues,
+        "pid": os.getpid(),
+        "concurrency": settings.worker_concurrency,
+        "instance": INSTANCE,
+    }
+    jobs = JobStore.from_settings(settings)
+    leases = LeaseKeeper(jobs, INSTANCE, settings.job_lease_s, settings.worker_heartbeat_s, send=_send_dispatch)
     _heartbeat = Heartbeat(
-        JobStore.from_settings(settings), name, info, settings.worker_heartbeat_s, housekeeping=prune_artifacts
+        jobs, name, info, settings.worker_heartbeat_s, housekeeping=prune_artifacts, on_beat=leases.tick
     )
     _heartbeat.start()
     logger.info("worker %s ready on queues %s", name, ",".join(queues))

@@ -19,10 +19,11 @@ from celery import Task
 from celery.exceptions import SoftTimeLimitExceeded, TimeLimitExceeded
 from pydantic import ValidationError
 
+from services.worker import reaper
 from services.worker.celery_app import app
 from shared.config import Settings, get_settings
 from shared.errors import CancelledError, InputError, PipelineError, StorageError
-from shared.jobs import TASK_NAME, JobStore, StoredArtifact
+from shared.jobs import TASK_NAME, AttemptSuperseded, JobStore, StoredArtifact
 from shared.schemas import ARTIFACT_MEDIA_TYPES, JobError, JobKind, JobStatus, TaskPayload
 from shared.storage import ArtifactStore, store_from_settings
 
@@ -52,33 +53,39 @@ class JobTask(Task):  # type: ignore[misc]
         else:
             error = JobError(code="internal_error", detail="the worker could not complete the job")
         try:
-            if JobStore.from_settings(settings).finish(task_id, JobStatus.failed, error=error):
+            # Fenced by this worker's lease: a superseded attempt's failure is not the job's.
+            if JobStore.from_settings(settings).finish(task_id, JobStatus.failed, error=error, lease=reaper.INSTANCE):
                 logger.error("job %s: failed (%s) outside the task body: %r", task_id, error.code, exc)
         except redis.RedisError as store_exc:
             logger.error("job %s: could not record its failure (%s): %s", task_id, error.code, store_exc)
 
 
 @app.task(name=TASK_NAME, bind=True, base=JobTask)  # type: ignore[untyped-decorator]
-def reconstruct(self: Any, payload: dict[str, Any]) -> dict[str, Any]:
-    """Run one job (acks_late, reject_on_worker_lost and time limits come from the app config)."""
-    return run_job(payload, worker=self.request.hostname or "worker")
+def reconstruct(self: Any, payload: dict[str, Any], dispatch: int = 1) -> dict[str, Any]:
+    """Run one job (acks_late, reject_on_worker_lost and time limits come from the app config).
+
+    ``dispatch`` numbers the message: 1 from the API, one more for each requeue after a lost worker.
+    """
+    return run_job(payload, worker=self.request.hostname or "worker", dispatch=dispatch)
 
 
 class _JobHooks:
     """Progress and cancel callbacks handed to the pipeline, remembering the last stage."""
 
-    def __init__(self, jobs: JobStore, job_id: str) -> None:
-        self.jobs, self.job_id, self.stage = jobs, job_id, "inputs"
+    def __init__(self, jobs: JobStore, job_id: str, attempt: int | None = None) -> None:
+        self.jobs, self.job_id, self.stage, self.attempt = jobs, job_id, "inputs", attempt
 
     def progress(self, stage: str, fraction: float) -> None:
         self.stage = stage
         try:
-            self.jobs.progress(self.job_id, stage, 100.0 * fraction)
+            self.jobs.progress(self.job_id, stage, 100.0 * fraction, attempt=self.attempt)
         except redis.RedisError as exc:
             # Progress is advisory: a Redis hiccup must not fail a job that is computing fine.
             logger.warning("job %s: progress not recorded: %s", self.job_id, exc)
 
     def should_cancel(self) -> bool:
+        if self.attempt is not None:
+            reaper.check(self.jobs, self.job_id, self.attempt)  # a superseded attempt stops here
         try:
             return self.jobs.cancel_requested(self.job_id)
         except redis.RedisError as exc:
@@ -93,6 +100,7 @@ def run_job(
     settings: Settings | None = None,
     jobs: JobStore | None = None,
     store: ArtifactStore | None = None,
+    dispatch: int | None = None,
 ) -> dict[str, Any]:
     """Run the job a task payload describes and leave its record in a final state.
 
@@ -104,6 +112,9 @@ def run_job(
         Name recorded on the job (Celery node name).
     settings, jobs, store : optional
         Injected in tests; built from the process settings otherwise.
+    dispatch : int, optional
+        The message's dispatch number: the job is claimed under a lease (services/worker/reaper.py).
+        None claims it without one (direct calls in tests).
 
     Returns
     -------
@@ -121,12 +132,16 @@ def run_job(
         jobs.finish(job_id, JobStatus.failed, error=JobError(code="invalid_payload", detail="malformed task payload"))
         return {"job_id": job_id, "status": JobStatus.failed.value, "error": "invalid_payload"}
     job_id = str(task.job_id)
-    record = jobs.start(job_id, worker)
+    if dispatch is None:
+        record, attempt = jobs.start(job_id, worker), None
+    else:
+        record = reaper.claim(jobs, job_id, worker=worker, dispatch=dispatch, lease_s=settings.job_lease_s).record
+        attempt = None if record is None else record.attempts
     if record is None:
-        logger.info("job %s is final or unknown; message skipped", job_id)
+        logger.info("job %s is final, unknown or held by a live worker; message skipped", job_id)
         return {"job_id": job_id, "status": "skipped"}
     logger.info("job %s: attempt %d on %s", job_id, record.attempts, worker)
-    hooks = _JobHooks(jobs, job_id)
+    hooks = _JobHooks(jobs, job_id, attempt)
     status, error, artifacts = JobStatus.succeeded, None, None
     with tempfile.TemporaryDirectory(prefix=f"marsprint-{job_id}-", dir=settings.work_dir) as tmp:
         try:
@@ -134,7 +149,10 @@ def run_job(
                 raise CancelledError("job cancelled before it started", stage="queued")
             out_dir = Path(tmp) / "out"
             _run_pipeline(task, Path(tmp), out_dir, settings, store, hooks)
-            artifacts = _publish(store, job_id, out_dir)
+            artifacts = _publish(store, job_id, out_dir, hooks)
+        except AttemptSuperseded:
+            logger.warning("job %s: attempt %d superseded by a later one; stopped, nothing published", job_id, attempt)
+            return {"job_id": job_id, "status": "superseded"}
         except StorageError as exc:
             status, error = JobStatus.failed, JobError(code=exc.code, detail=exc.detail)
             # A full or failing store: what this job managed to write only takes space from others.
@@ -159,21 +177,26 @@ def run_job(
                 JobStatus.failed,
                 JobError(code="internal_error", detail=f"unexpected error in stage {hooks.stage}"),
             )
-    _finish_durably(jobs, job_id, status, error, artifacts)
+    _finish_durably(jobs, job_id, status, error, artifacts, attempt)
     logger.info("job %s: %s%s", job_id, status.value, f" ({error.code})" if error else "")
     result = {"job_id": job_id, "status": status.value}
     return result if error is None else {**result, "error": error.code}
 
 
 def _finish_durably(
-    jobs: JobStore, job_id: str, status: JobStatus, error: JobError | None, artifacts: list[StoredArtifact] | None
+    jobs: JobStore,
+    job_id: str,
+    status: JobStatus,
+    error: JobError | None,
+    artifacts: list[StoredArtifact] | None,
+    attempt: int | None = None,
 ) -> None:
     # The result of minutes of work must survive a Redis restart: retry for a while; if Redis
     # stays away the error propagates, the message stays unacknowledged and is redelivered.
     delay, deadline = 0.25, time.monotonic() + FINISH_RETRY_S
     while True:
         try:
-            jobs.finish(job_id, status, error=error, artifacts=artifacts)
+            jobs.finish(job_id, status, error=error, artifacts=artifacts, attempt=attempt)
             return
         except redis.RedisError as exc:
             if time.monotonic() + delay > deadline:
@@ -228,11 +251,14 @@ def _run_pipeline(
     )
 
 
-def _publish(store: ArtifactStore, job_id: str, out_dir: Path) -> list[StoredArtifact]:
-    # Only names from the fixed list leave the scratch directory.
+def _publish(store: ArtifactStore, job_id: str, out_dir: Path, hooks: _JobHooks) -> list[StoredArtifact]:
+    # Only names from the fixed list leave the scratch directory; each write is preceded by the
+    # ownership check, so a superseded attempt stops before overwriting the winner's files.
     published = []
     for name in ARTIFACT_MEDIA_TYPES:
         path = out_dir / name
+        if hooks.attempt is not None:
+            reaper.check(hooks.jobs, job_id, hooks.attempt)
         if path.is_file():
             published.append(StoredArtifact(name=name, size_bytes=store.put_file(job_id, name, path)))
     return published

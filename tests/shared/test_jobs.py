@@ -203,9 +203,102 @@ def test_celery_config_gives_at_least_once_delivery():
     assert set(conf["task_queues"]) == {CPU_QUEUE, GPU_QUEUE}
 
 
-def test_settings_refuse_visibility_below_the_longest_job():
+def test_settings_keep_the_lease_above_two_beats_and_below_the_visibility_timeout():
+    with pytest.raises(ValueError, match="job_lease_s"):
+        Settings(_env_file=None, worker_heartbeat_s=5, job_lease_s=9)
     with pytest.raises(ValueError, match="visibility_timeout_s"):
-        Settings(_env_file=None, job_time_limit_s=100, job_kill_grace_s=10, visibility_timeout_s=105)
+        Settings(_env_file=None, worker_heartbeat_s=1, job_lease_s=10, visibility_timeout_s=10)
+    # A job may now outlast the visibility timeout: a redelivery while its lease lives is dropped.
+    Settings(_env_file=None, job_time_limit_s=7200, worker_heartbeat_s=1, job_lease_s=3, visibility_timeout_s=6)
+
+
+def claim(jobs, job_id, holder="A", dispatch=1, lease_s=30.0):
+    return jobs.claim(job_id, worker=f"w-{holder}", holder=holder, dispatch=dispatch, lease_s=lease_s)
+
+
+def test_claim_takes_a_queued_job_under_a_lease(jobs):
+    rec = new_record()
+    jobs.create(rec)
+    got = claim(jobs, rec.id)
+    assert got.outcome == "claimed" and got.attempt == 1
+    assert got.record.status is JobStatus.running and got.record.lease == "A" and got.record.dispatch == 1
+    expiry = jobs.lease_expiry(rec.id)
+    assert expiry is not None and 25 < expiry - jobs.redis_now() <= 30
+
+
+def test_a_redelivery_while_the_lease_lives_is_dropped(jobs):
+    # The broker's redelivery of a job longer than the visibility timeout, its worker alive.
+    rec = new_record()
+    jobs.create(rec)
+    claim(jobs, rec.id, "A")
+    assert claim(jobs, rec.id, "B").outcome == "leased"
+    assert jobs.get(rec.id).attempts == 1 and jobs.get(rec.id).lease == "A"
+
+
+def test_claim_drops_final_unknown_and_stale_messages(jobs):
+    rec = new_record()
+    jobs.create(rec)
+    assert claim(jobs, str(uuid.uuid4())).outcome == "unknown"
+    claim(jobs, rec.id, "A", lease_s=0.01)
+    time.sleep(0.05)
+    assert jobs.reap() == [(rec.id, 2)]
+    # The first message, redelivered late, is older than the record's dispatch.
+    assert claim(jobs, rec.id, "B", dispatch=1).outcome == "stale"
+    won = claim(jobs, rec.id, "B", dispatch=2)
+    assert won.outcome == "claimed" and won.attempt == 2
+    assert jobs.finish(rec.id, JobStatus.succeeded, attempt=2)
+    assert claim(jobs, rec.id, "C", dispatch=2).outcome == "final"
+
+
+def test_reap_requeues_only_lapsed_leases_and_exactly_once(jobs):
+    lapsed, live = new_record(), new_record()
+    for rec in (lapsed, live):
+        jobs.create(rec)
+    claim(jobs, lapsed.id, "A", lease_s=0.01)
+    claim(jobs, live.id, "B", lease_s=30)
+    jobs.progress(lapsed.id, "stereo", 40.0, attempt=1)
+    time.sleep(0.05)
+    assert jobs.reap() == [(lapsed.id, 2)]
+    assert jobs.reap() == []  # a second reaper finds nothing
+    after = jobs.get(lapsed.id)
+    assert after.status is JobStatus.queued and after.dispatch == 2 and after.lease is None
+    assert after.attempts == 1 and after.stage is None and after.percent == 0.0
+    assert jobs.get(live.id).status is JobStatus.running
+    # The requeued job waits in the outbox until its message is confirmed sent.
+    assert [(r.id, d) for r, d in jobs.undispatched(0.0)] == [(lapsed.id, 2)]
+    jobs.dispatched(lapsed.id)
+    assert jobs.undispatched(0.0) == []
+
+
+def test_renew_keeps_only_the_holders_lease(jobs):
+    rec = new_record()
+    jobs.create(rec)
+    claim(jobs, rec.id, "A", lease_s=0.5)
+    assert jobs.renew(rec.id, "A", 30.0)
+    assert not jobs.renew(rec.id, "B", 30.0)
+    time.sleep(0.6)
+    assert jobs.reap() == []  # renewed: not lapsed
+    jobs.finish(rec.id, JobStatus.succeeded, attempt=1)
+    assert not jobs.renew(rec.id, "A", 30.0)
+
+
+def test_a_superseded_attempt_changes_nothing(jobs):
+    rec = new_record()
+    jobs.create(rec)
+    claim(jobs, rec.id, "A", lease_s=0.01)
+    time.sleep(0.05)
+    jobs.reap()
+    assert jobs.superseded(rec.id, 1)  # requeued: attempt 1 must stop
+    claim(jobs, rec.id, "B", dispatch=2)
+    assert jobs.superseded(rec.id, 1) and not jobs.superseded(rec.id, 2)
+    assert not jobs.progress(rec.id, "export", 90.0, attempt=1)
+    stale = [StoredArtifact(name="printable.stl", size_bytes=1)]
+    assert not jobs.finish(rec.id, JobStatus.succeeded, artifacts=stale, attempt=1)
+    assert not jobs.finish(rec.id, JobStatus.failed, error=JobError(code="timeout", detail="x"), lease="A")
+    assert jobs.get(rec.id).status is JobStatus.running
+    assert jobs.finish(rec.id, JobStatus.succeeded, artifacts=[], attempt=2)
+    final = jobs.get(rec.id)
+    assert final.status is JobStatus.succeeded and final.attempts == 2 and final.artifacts == []
 
 
 def test_admit_counts_each_owners_unfinished_jobs(jobs):

@@ -1,0 +1,156 @@
+"""Job leases on the worker side: renewed by the main process, reaped by any worker when they lapse.
+
+Each worker's main process runs one heartbeat thread (services/worker/celery_app.py).  At every
+beat it renews the lease of each job its pool is running, then reaps: a running job whose lease
+lapsed lost its worker (killed, its host gone, or cut off), so it goes back to ``queued`` with a
+higher dispatch number and a new message is sent.  The per-job compare-and-set in the job store
+lets every worker reap without a lock: of several reapers racing on one job exactly one wins.
+
+The pipeline runs in the pool's child processes, never in the main process, so a native call
+that holds the GIL for minutes (Open3D's pybind11 bindings do not release it) cannot stall the
+beat: a live worker's lease is renewed however long its job runs.
+
+A task calls :func:`claim` when its message arrives and :func:`check` at every stage boundary;
+a superseded attempt raises :class:`shared.jobs.AttemptSuperseded` and publishes nothing.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import socket
+import time
+import uuid
+from collections.abc import Callable, Iterable
+from typing import Any
+
+import redis
+
+from shared.jobs import AttemptSuperseded, Claim, JobRecord, JobStore
+from shared.schemas import TaskPayload
+
+logger = logging.getLogger("marsprint.worker")
+
+#: This worker process's lease identity: made once in the main process (children inherit it by
+#: fork), unique per start, so a worker restarted under the same node name (a container's
+#: hostname survives a restart) never mistakes its predecessor's leases for its own.
+INSTANCE = f"{socket.gethostname()}:{os.getpid()}:{uuid.uuid4().hex[:8]}"
+
+#: ``send(payload, queue, job_id, dispatch)`` hands one message to the broker.
+SendFn = Callable[[dict[str, Any], str, str, int], None]
+
+
+def active_job_ids() -> list[str]:
+    """Ids of the jobs this worker's pool is running now (Celery task id = job id; main process only)."""
+    from celery.worker import state
+
+    for _ in range(3):
+        try:
+            return [request.id for request in list(state.active_requests)]
+        except RuntimeError:  # the set changed while it was copied: try again
+            continue
+    return []
+
+
+def payload_for(record: JobRecord) -> dict[str, Any]:
+    """Rebuild, from its record, the task payload the API sent for this job."""
+    payload = TaskPayload(
+        job_id=uuid.UUID(record.id),
+        kind=record.kind,
+        options=record.options,
+        inputs=record.inputs,
+        source=record.source,
+    )
+    return payload.model_dump(mode="json")
+
+
+class LeaseKeeper:
+    """Renew this worker's leases and requeue lapsed ones; :meth:`tick` runs once per heartbeat.
+
+    Parameters
+    ----------
+    jobs : JobStore
+        The job store (leases live beside the records).
+    holder : str
+        This worker's lease identity (:data:`INSTANCE`).
+    lease_s : float
+        Lease length, seconds (``Settings.job_lease_s``).
+    period_s : float
+        Heartbeat period, seconds; a requeued job whose message was not confirmed sent after
+        two periods is sent again (its reaper died in between).
+    send : SendFn
+        Hands a message to the broker.
+    active : callable
+        Returns the ids of the jobs this worker runs now (default :func:`active_job_ids`).
+    """
+
+    def __init__(
+        self,
+        jobs: JobStore,
+        holder: str,
+        lease_s: float,
+        period_s: float,
+        send: SendFn,
+        active: Callable[[], Iterable[str]] = active_job_ids,
+    ) -> None:
+        self.jobs, self.holder, self.lease_s, self.period_s = jobs, holder, lease_s, period_s
+        self.send, self.active = send, active
+        # Reaping starts only after a full lease of reaching Redis: after an outage (Redis down,
+        # this host cut off) every live worker gets one lease period to renew before anyone
+        # takes a lapse for a death.
+        self._reachable_since: float | None = None
+
+    def tick(self) -> list[tuple[str, int]]:
+        """Renew, then reap; return the ``(job id, dispatch)`` pairs this call requeued."""
+        try:
+            for job_id in self.active():
+                self.jobs.renew(job_id, self.holder, self.lease_s)
+            now = time.monotonic()
+            if self._reachable_since is None:
+                self._reachable_since = now
+            if now - self._reachable_since < self.lease_s:
+                return []
+            requeued = self.jobs.reap()
+            for job_id, dispatch in requeued:
+                logger.warning("job %s: its worker's lease lapsed; requeued as dispatch %d", job_id, dispatch)
+                record = self.jobs.get(job_id)
+                if record is not None:
+                    self._send(record, dispatch)
+            for record, dispatch in self.jobs.undispatched(2 * self.period_s):
+                logger.warning("job %s: requeued message not confirmed; sending dispatch %d again", record.id, dispatch)
+                self._send(record, dispatch)
+            return requeued
+        except redis.RedisError as exc:
+            self._reachable_since = None
+            logger.warning("lease upkeep failed: %s", exc)
+            return []
+
+    def _send(self, record: JobRecord, dispatch: int) -> None:
+        try:
+            self.send(payload_for(record), record.queue, record.id, dispatch)
+        except Exception as exc:  # noqa: BLE001 - the outbox retries at a later beat
+            logger.warning("job %s: could not send dispatch %d: %s", record.id, dispatch, exc)
+            return
+        self.jobs.dispatched(record.id)
+
+
+def claim(jobs: JobStore, job_id: str, *, worker: str, dispatch: int, lease_s: float) -> Claim:
+    """Claim a delivered job for this worker, or say why its message is dropped (see JobStore.claim)."""
+    result = jobs.claim(job_id, worker=worker, holder=INSTANCE, dispatch=dispatch, lease_s=lease_s)
+    if result.outcome != "claimed":
+        logger.info("job %s: message of dispatch %d dropped (%s)", job_id, dispatch, result.outcome)
+    return result
+
+
+def check(jobs: JobStore, job_id: str, attempt: int) -> None:
+    """Raise :class:`AttemptSuperseded` when another attempt owns the job now (a stage boundary).
+
+    A Redis error is not taken for a loss: the attempt goes on, and its final status is fenced.
+    """
+    try:
+        lost = jobs.superseded(job_id, attempt)
+    except redis.RedisError as exc:
+        logger.warning("job %s: ownership unreadable: %s", job_id, exc)
+        return
+    if lost:
+        raise AttemptSuperseded(job_id, attempt)
