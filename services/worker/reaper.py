@@ -35,6 +35,8 @@ logger = logging.getLogger("marsprint.worker")
 #: fork), unique per start, so a worker restarted under the same node name (a container's
 #: hostname survives a restart) never mistakes its predecessor's leases for its own.
 INSTANCE = f"{socket.gethostname()}:{os.getpid()}:{uuid.uuid4().hex[:8]}"
+#: The worker's main process (this module is imported there, before the pool forks).
+MAIN_PID = os.getpid()
 
 #: ``send(payload, queue, job_id, dispatch)`` hands one message to the broker.
 SendFn = Callable[[dict[str, Any], str, str, int], None]
@@ -142,11 +144,22 @@ def claim(jobs: JobStore, job_id: str, *, worker: str, dispatch: int, lease_s: f
     return result
 
 
-def check(jobs: JobStore, job_id: str, attempt: int) -> None:
-    """Raise :class:`AttemptSuperseded` when another attempt owns the job now (a stage boundary).
+def orphaned() -> bool:
+    """Return True in a pool child whose main process died (nobody renews its lease or acks its message)."""
+    return os.getpid() != MAIN_PID and os.getppid() != MAIN_PID
 
-    A Redis error is not taken for a loss: the attempt goes on, and its final status is fenced.
+
+def check(jobs: JobStore, job_id: str, attempt: int) -> None:
+    """Raise :class:`AttemptSuperseded` when this attempt must stop (called at every stage boundary).
+
+    It must when another attempt owns the job now, and when this is a pool child orphaned by the
+    death of its main process: its lease is about to lapse and the job to run elsewhere, so going
+    on would only burn a core.  A Redis error is not taken for a loss: the attempt goes on, and
+    its final status is fenced anyway.
     """
+    if orphaned():
+        logger.warning("job %s: the worker's main process is gone; attempt %d stops", job_id, attempt)
+        raise AttemptSuperseded(job_id, attempt)
     try:
         lost = jobs.superseded(job_id, attempt)
     except redis.RedisError as exc:
