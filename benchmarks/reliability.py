@@ -1,11 +1,15 @@
 """``make reliability``: the bad-input corpus, the fuzzing, the faults and the load run, in one table.
 
-    python -m benchmarks.reliability [--quick] [--out JSON] [--doc MD]
+    python -m benchmarks.reliability [--quick] [--failover-only] [--out JSON] [--doc MD]
 
-Runs the reliability suite (tests/reliability, plus tests/e2e/test_faults.py's SIGKILLed-worker
-test) with ``MARSPRINT_RELIABILITY_FIGURES`` set, so the tests write what they saw; then the load
-run (benchmarks/load.py: 200 jobs at once, 2 workers, 50 polling clients; ``--quick``: 20 jobs).
-Prints one table, writes ``benchmarks/results/reliability.json`` and ``docs/RELIABILITY.md``.
+Runs the reliability suite (tests/reliability, plus the lost-worker faults of
+tests/e2e/test_faults.py) with ``MARSPRINT_RELIABILITY_FIGURES`` set, so the tests write what they
+saw; then the lost-worker measurement (benchmarks/failover.py: ten main-process kills and three
+pauses under the shipped lease, time to resume and duplicates, beside RabbitMQ's redelivery);
+then the load run (benchmarks/load.py: 200 jobs at once, 2 workers, 50 polling clients;
+``--quick``: 20 jobs).  Prints one table, writes ``benchmarks/results/reliability.json`` and
+``docs/RELIABILITY.md``.  ``--failover-only`` re-runs only the lost-worker tests and measurement
+and takes every other figure from the previous results file (the document says so).
 Exits non-zero when a test failed, any response was a 5xx, or a job was lost or run twice.
 """
 
@@ -23,19 +27,29 @@ from pathlib import Path
 from typing import Any
 
 from benchmarks import common
+from benchmarks.failover import run_leases, run_rabbitmq
 from benchmarks.load import percentiles_ms, run_load
 
-SUITE = ["tests/reliability", "tests/e2e/test_faults.py::test_sigkilled_worker_job_is_rerun_by_a_new_worker"]
+FAULTS = "tests/e2e/test_faults.py"
+SUITE = ["tests/reliability", FAULTS]
+#: The lost-worker fault tests: (test name, table label, jobs the test submits).
+LOST_WORKER_TESTS = [
+    ("test_worker_main_process_sigkilled_mid_job", "worker main process SIGKILLed mid-job (lease 3 s)", 1),
+    ("test_paused_worker_comes_back", "worker paused past its lease, then resumed", 2),
+    ("test_a_job_longer_than_the_visibility_timeout", "job outlasting the visibility timeout (5 s)", 1),
+    ("test_broker_restart_with_jobs_queued", "broker SIGKILLed with 3 jobs queued, restarted", 5),
+    ("test_two_workers_share_a_batch", "2 workers share 6 jobs", 6),
+]
 #: The load test inside the suite is the short one; this script runs the full load itself.
 SKIP = ["--deselect", "tests/reliability/test_load.py"]
 FIGURES_ENV = "MARSPRINT_RELIABILITY_FIGURES"
 DOC = common.ROOT / "docs" / "RELIABILITY.md"
 
 
-def run_suite(workdir: Path) -> tuple[dict[str, Any], dict[str, str]]:
+def run_suite(workdir: Path, suite: list[str] = SUITE) -> tuple[dict[str, Any], dict[str, str]]:
     """Run the suite; return the figures it wrote and each test's outcome (``passed``/``failed``/...)."""
     figures, junit = workdir / "figures.json", workdir / "junit.xml"
-    cmd = [sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", f"--junitxml={junit}", *SUITE, *SKIP]
+    cmd = [sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", f"--junitxml={junit}", *suite, *SKIP]
     subprocess.run(cmd, cwd=common.ROOT, env={**os.environ, FIGURES_ENV: str(figures)}, check=False)
     outcomes: dict[str, str] = {}
     if junit.exists():
@@ -56,7 +70,15 @@ def _passed(outcomes: dict[str, str], fragment: str) -> bool:
     return bool(hits) and all(v == "passed" for v in hits)
 
 
-def rows(figures: dict[str, Any], outcomes: dict[str, str], load: dict[str, Any]) -> list[dict[str, Any]]:
+def _resume(summary: dict[str, Any]) -> str | None:
+    if not summary.get("n"):
+        return None
+    return f"{summary['median_s']:.3g} / {summary['worst_s']:.3g}"
+
+
+def rows(
+    figures: dict[str, Any], outcomes: dict[str, str], load: dict[str, Any], failover: dict[str, Any]
+) -> list[dict[str, Any]]:
     """The table: one row per part of the suite and per fault."""
     out: list[dict[str, Any]] = []
     statuses, latencies = figures.get("statuses", {}), figures.get("latencies_s", {})
@@ -90,14 +112,39 @@ def rows(figures: dict[str, Any], outcomes: dict[str, str], load: dict[str, Any]
                 "ok": _passed(outcomes, f"test_{part}"),
             }
         )
-    sigkill = _passed(outcomes, "test_sigkilled_worker_job_is_rerun")
+    for test, label, jobs in LOST_WORKER_TESTS:
+        passed = _passed(outcomes, test)
+        out.append(
+            {
+                "part": label,
+                "jobs": jobs,
+                "succeeded": jobs if passed else None,
+                "lost": 0 if passed else None,
+                "ok": passed,
+            }
+        )
+    leases = failover["leases"]
+    trials = leases["trials"]
+    worst = leases["kills"].get("worst_s")
     out.append(
         {
-            "part": "worker SIGKILLed mid-job, new worker",
-            "jobs": 1,
-            "succeeded": int(sigkill),
-            "lost": 0 if sigkill else None,
-            "ok": sigkill,
+            "part": f"lost worker, shipped lease {leases['lease_s']:.0f} s: {leases['kills']['n']} main-process kills",
+            "jobs": sum(t["fault"] == "kill" for t in trials),
+            "succeeded": sum(t["fault"] == "kill" and t["status"] == "succeeded" for t in trials),
+            "lost": sum(t["fault"] == "kill" and t["status"] != "succeeded" for t in trials)
+            + sum(t["fault"] == "kill" for t in trials if _duplicated(t)),
+            "resume": _resume(leases["kills"]),
+            "ok": worst is not None and worst <= RESUME_TARGET_S and not any(_duplicated(t) for t in trials),
+        }
+    )
+    out.append(
+        {
+            "part": f"worker paused past the shipped lease, then resumed: {leases['pauses']['n']} times",
+            "jobs": sum(t["fault"] == "pause" for t in trials),
+            "succeeded": sum(t["fault"] == "pause" and t["status"] == "succeeded" for t in trials),
+            "lost": sum(t["fault"] == "pause" and (t["status"] != "succeeded" or _duplicated(t)) for t in trials),
+            "resume": _resume(leases["pauses"]),
+            "ok": not any(t["fault"] == "pause" and _duplicated(t) for t in trials),
         }
     )
     for fault in figures.get("faults", []):
@@ -129,6 +176,21 @@ def rows(figures: dict[str, Any], outcomes: dict[str, str], load: dict[str, Any]
     return out
 
 
+#: The issue's bound on the time from a worker's death to its job's resumption.
+RESUME_TARGET_S = 60.0
+
+
+def _duplicated(trial: dict[str, Any]) -> bool:
+    """A trial whose job was published by other than exactly one attempt, or not run exactly twice."""
+    return (
+        trial["published_by"] != 1
+        or bool(trial["late_writes"])
+        or trial["attempts"] != 2
+        or trial["status"] != "succeeded"
+        or not trial["stopped_superseded"]
+    )
+
+
 COLUMNS = [
     ("part", "part", ""),
     ("cases", "cases", "d"),
@@ -140,6 +202,7 @@ COLUMNS = [
     ("lost", "lost/dup", "d"),
     ("p50_ms", "p50 ms", ".1f"),
     ("p99_ms", "p99 ms", ".1f"),
+    ("resume", "resume s median / worst", ""),
     ("rss", "worker RSS MiB warm→end", ""),
     ("ok", "ok", ""),
 ]
@@ -164,8 +227,47 @@ def corpus_table(cases: list[dict[str, Any]]) -> str:
     return "\n".join(lines)
 
 
-def write_doc(path: Path, table: list[dict[str, Any]], figures: dict[str, Any], load: dict[str, Any]) -> None:
-    """Write docs/RELIABILITY.md from the measured figures."""
+def failover_table(failover: dict[str, Any]) -> str:
+    """Leases next to RabbitMQ's redelivery, as Markdown."""
+    leases, amqp = failover["leases"], failover["rabbitmq"]
+    kills, pauses = leases["kills"], leases["pauses"]
+    stopped = sum(t["fault"] == "pause" and t["stopped_superseded"] for t in leases["trials"])
+    lease_row = (
+        f"| leases + reaper, Redis broker (shipped: heartbeat {leases['heartbeat_s']:.0f} s, lease "
+        f"{leases['lease_s']:.0f} s) | {_resume(kills) or '–'} s ({kills['n']} kills) | "
+        f"{_resume(pauses) or '–'} s ({pauses['n']} pauses) | found its attempt superseded and stopped, "
+        f"nothing published ({stopped} of {pauses['n']}) | runs once: a redelivery while the lease lives "
+        "is dropped (fault test) | nothing: every worker's heartbeat thread |"
+    )
+    if "skipped" in amqp:
+        amqp_row = f"| RabbitMQ broker, late ack, no fence | not measured: {amqp['skipped']} | – | – | – | – |"
+    else:
+        pause = amqp["pause"]
+        handed = pause["redelivered_after_s"]
+        amqp_row = (
+            f"| RabbitMQ {amqp['server']} broker, late ack, no fence | {_resume(amqp['kills']) or '–'} s "
+            f"({amqp['kills']['n']} kills) | {'–' if handed is None else f'{handed:.1f}'} s (1 pause, AMQP "
+            f"heartbeat {pause['heartbeat_s']} s; Celery's default is 120 s) | nothing tells it: "
+            f"{'both run the job' if pause['second_holder_while_first_alive'] else 'not handed on'} | "
+            "redelivered at `consumer_timeout` (30 min by default): a job past it runs twice | "
+            "a broker service with a durable volume |"
+        )
+    head = (
+        "| mechanism | worker killed: resume s, median / worst | worker paused: job handed on after, "
+        "median / worst | the paused worker, back | job longer than every timeout | needs |"
+    )
+    return "\n".join([head, "|---|---:|---:|---|---|---|", lease_row, amqp_row])
+
+
+def write_doc(
+    path: Path,
+    table: list[dict[str, Any]],
+    figures: dict[str, Any],
+    load: dict[str, Any],
+    failover: dict[str, Any],
+    reused: str | None = None,
+) -> None:
+    """Write docs/RELIABILITY.md from the measured figures (``reused``: where the older ones came from)."""
     meta = common.machine_facts()
     rss = "; ".join(
         f"{name}: idle {v['start']:.0f}, warm {v['warm']:.0f}, peak {v['peak']:.0f}, end {v['end']:.0f} MiB"
@@ -177,6 +279,10 @@ def write_doc(path: Path, table: list[dict[str, Any]], figures: dict[str, Any], 
         cpus=meta["cpus"],
         load=meta["loadavg_1m"],
         table=markdown_table(table),
+        reused=""
+        if reused is None
+        else f"  Only the lost-worker rows and section were re-measured; the rest is from {reused}.",
+        failover=failover_table(failover),
         promises=promises_table(load["jobs"]),
         corpus=corpus_table(figures.get("cases", [])),
         **{k: v for k, v in load.items() if k != "rss_mb"},
@@ -194,8 +300,9 @@ PROMISES = [
         'machine losing power, or the worker instance being killed mid-execution" (glossary); but "even if '
         "task_acks_late is enabled, the worker will acknowledge tasks when the worker process executing them "
         'abruptly exits or is signaled" unless `task_reject_on_worker_lost` is set (configuration)',
-        "a SIGKILLed worker's job is re-run by a new worker and succeeds (attempts = 2); none of the {jobs} "
-        "jobs under load ran twice",
+        "redelivery waits for `visibility_timeout` (an hour); the job lease does better: a killed worker's job "
+        "resumes on another within seconds (attempts = 2), a paused one's attempt is fenced off, and none of "
+        "the {jobs} jobs under load ran twice",
     ),
     (
         "Redis AOF, `appendfsync everysec` (the compose file's)",
@@ -229,8 +336,8 @@ DOC_TEMPLATE = """# Reliability and security: figures
 
 Reproduce every number below with `make reliability` (`python -m benchmarks.reliability`; add
 `ARGS=--quick` for a 20-job load run).  The same corpus, fuzzing, fault and security tests run in
-`make test` (tests/reliability/, with a 12-job load run).  Measured {when}, commit {commit},
-{cpus} cores shared with other work (load average {load} at the end).
+`make test` (tests/reliability/ and tests/e2e/test_faults.py, with a 12-job load run).  Measured
+{when}, commit {commit}, {cpus} cores shared with other work (load average {load} at the end).{reused}
 
 {table}
 
@@ -238,7 +345,52 @@ Reproduce every number below with `make reliability` (`python -m benchmarks.reli
 with a stable code; *failed cleanly*: accepted jobs that ended `failed` with a stable code and a
 reason; *jobs*: accepted (202) — the fuzzer's are only queued, no worker runs them; *lost/dup*:
 jobs never final, or run twice; *p50/p99*: the API's answer time (corpus, fuzzing, keys: each
-request; load: status polls); *worker RSS*: each worker's process tree once warm and at the end.
+request; load: status polls); *worker RSS*: each worker's process tree once warm and at the end;
+*resume*: seconds from the fault to the start of the job's next attempt.
+
+## A lost worker: leases, next to RabbitMQ
+
+When a worker dies mid-job (its container killed, its host lost, the OOM killer taking the main
+process), Celery on Redis hands its job to another worker only after `visibility_timeout`, an
+hour here.  Two ways to do better were measured side by side (benchmarks/failover.py):
+
+{failover}
+
+**Chosen: leases, with Redis staying the broker.**  Every worker's main process renews, at each
+heartbeat, a lease on the job its pool runs (`<prefix>:leases`, scored by Redis's clock); a lease
+that lapses for `job_lease_s` (15 s, three beats) gets the job requeued by whichever worker's
+reaper sees it first (an atomic compare-and-set per job, so exactly one does), with its dispatch
+number raised and a new message sent (an outbox re-sends it if that reaper dies in between).
+RabbitMQ redelivers a killed consumer's message at once, faster than the lease, but both are far
+inside the one-minute target, and RabbitMQ alone fails the two other cases: a paused or cut-off
+worker's message is handed on after the heartbeat timeout with nothing to stop the first worker,
+which carries on when it comes back; and a job longer than `consumer_timeout` (30 minutes by
+default, RabbitMQ's consumers guide, "Delivery Acknowledgement Timeout"; our time limit is 30 min
+plus grace) is redelivered while it runs.  Fencing the attempts is needed whatever the broker, and
+the lease is that fence; it adds no service to `make up` or the compose stack.  (RabbitMQ plus the
+fence would resume a killed worker's job in well under a second; it was left out for the service
+it adds: `broker_url` is still the Redis URL.)
+
+What fences an attempt: the claim, the progress writes and the final status are compare-and-set
+on the attempt number, and every stage boundary and every artifact write first checks it, so an
+attempt that finds itself superseded stops without publishing (the benchmark compares each
+artifact's modification time with the winner's finish).  A message whose dispatch number is
+below the record's (the broker's late redelivery of the first message) is dropped; one that
+arrives while a live worker holds the lease (a job longer than `visibility_timeout`) is dropped
+too, so a job of any length runs once while its worker lives.  A worker that could not reach
+Redis waits one full lease before reaping, so a Redis restart does not requeue live workers' jobs.
+
+The heartbeat runs in the worker's main process, which runs no pipeline code (prefork pool), so
+a native call that holds the GIL in the pool child cannot delay it: Open3D's pybind11 bindings do
+not release the GIL; OpenCV's bindings and scipy's cKDTree queries do.  The fault test stops the
+pool child outright for longer than the visibility timeout: the lease lives on.  A pool child
+dies with its main process (Celery's prefork sets `PR_SET_PDEATHSIG`); where that is missing, an
+orphaned child stops at its next stage boundary.
+
+In the compose stack the same code runs unchanged (no new service): a worker container whose main
+process is killed is restarted by `restart: unless-stopped` with the same node name but a new
+lease identity (host, pid, random suffix), so its predecessor's lease still lapses; its reaper acts
+once it has reached Redis for one lease, and the job resumes on it or on another replica.
 
 ## What the job service promises, next to what it builds on
 
@@ -249,17 +401,27 @@ Celery configuration, `task_reject_on_worker_lost`
 (docs.celeryq.dev/en/stable/userguide/configuration.html#task-reject-on-worker-lost); redis.conf,
 section APPEND ONLY MODE (github.com/redis/redis, redis.conf).
 
-What bridges the gaps: Celery redelivers a job whose worker died only after the Redis
-`visibility_timeout` (3600 s in production, above the longest job, so a slow job is never
-delivered twice); a redelivered job that already finished is skipped by the job store's
-compare-and-set; a job the hard time limit kills (Celery then acknowledges it) is marked
+What bridges the gaps: a job whose worker died is requeued when the worker's lease on it lapses
+(15 s; next section), not after the Redis `visibility_timeout` (3600 s, now only a fallback); a
+redelivered message is dropped when the job is final, when a later dispatch superseded it, or
+while a live worker holds the lease, so a job longer than any timeout runs once; a job the hard
+time limit kills (Celery then acknowledges it) is marked
 `failed: timeout` by the task's failure handler; a worker whose Redis restarts retries the final
 status for 30 s.
 
 ## The faults, one by one
 
-- **Worker SIGKILLed mid-job** (tests/e2e/test_faults.py): a new worker re-runs it after the
-  visibility timeout; it succeeds with attempts = 2.
+- **Worker's main process SIGKILLed mid-job** (tests/e2e/test_faults.py, lease 3 s): the other
+  worker resumes the job when the lease lapses; it succeeds with attempts = 2 on the other worker,
+  its pool child is gone, nothing it wrote is newer than the winner's finish.
+- **Worker paused past its lease** (SIGSTOP of its process group), resumed once the other worker
+  took the job: the paused attempt logs that it was superseded and stops; the job succeeds once,
+  with attempts = 2, and the resumed worker serves the next job.
+- **Job longer than the visibility timeout** (5 s, pool child stopped meanwhile): the broker's
+  redelivery reaches an idle worker, which drops it (the lease lives); the job succeeds with
+  attempts = 1.
+- **Broker SIGKILLed** (Redis, append-only file, fsync always) with three jobs queued and one
+  running: every job succeeds, each with attempts = 1.
 - **Redis SIGKILLed and restarted** with `--appendonly yes --appendfsync always` on a data
   directory, four jobs queued and one running: the API answers 503 `store_unavailable` while Redis
   is down, then every job (and one submitted after the restart) succeeds.
@@ -313,23 +475,40 @@ def main() -> int:
     """Run everything, print the table, write the JSON and the document."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="a 20-job load run instead of 200")
+    parser.add_argument(
+        "--failover-only",
+        action="store_true",
+        help="re-run only the lost-worker tests and measurement; take the rest from the previous results",
+    )
     parser.add_argument("--out", type=Path, default=None, help="results JSON (default benchmarks/results/)")
     parser.add_argument("--doc", type=Path, default=DOC)
     args = parser.parse_args()
     started = time.perf_counter()
+    reused = None
     with tempfile.TemporaryDirectory(prefix="marsprint-reliability-") as tmp:
-        figures, outcomes = run_suite(Path(tmp))
-    load = run_load(20 if args.quick else 200, 2, 50)
-    table = rows(figures, outcomes, load)
+        if args.failover_only:
+            previous = json.loads((args.out or common.RESULTS_DIR / "reliability.json").read_text())
+            meta = previous["meta"]
+            reused = f"the run of {meta['finished']} (commit {meta['commit']})"
+            _, fresh = run_suite(Path(tmp), [FAULTS])
+            figures, load = previous["figures"], previous["load"]
+            outcomes = {k: v for k, v in previous["tests"].items() if "test_e2e" not in k and "e2e." not in k}
+            outcomes.update(fresh)
+        else:
+            figures, outcomes = run_suite(Path(tmp))
+    failover = {"leases": run_leases(10, 3), "rabbitmq": run_rabbitmq(10)}
+    if not args.failover_only:
+        load = run_load(20 if args.quick else 200, 2, 50)
+    table = rows(figures, outcomes, load, failover)
     print(common.format_table(table, COLUMNS))
     common.write_results(
         "reliability",
-        {"table": table, "tests": outcomes, "figures": figures, "load": load},
+        {"table": table, "tests": outcomes, "failover": failover, "figures": figures, "load": load},
         quick=args.quick,
         started=started,
         out=args.out,
     )
-    write_doc(args.doc, table, figures, load)
+    write_doc(args.doc, table, figures, load, failover, reused)
     print(f"wrote {args.doc}")
     broken = [r["part"] for r in table if not r["ok"] or (r.get("5xx") or 0) > 0 or (r.get("lost") or 0) > 0]
     failed = [name for name, outcome in outcomes.items() if outcome in ("failure", "error")]
