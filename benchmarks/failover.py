@@ -16,6 +16,10 @@ Two mechanisms side by side:
   SIGKILLed and the time until another consumer gets the message is measured; then one holder is
   SIGSTOPped (AMQP heartbeat 10 s) to see when, and whether, the broker hands the message on.
   Skipped, with the reason, when no RabbitMQ answers.
+
+Beside them, the GIL probe: how long a sleeping thread stalls while each long native call of the
+pipeline runs (OpenCV SGBM, scipy's KD-tree, Open3D's Poisson), i.e. whether a heartbeat thread
+inside the pool process would keep beating.
 """
 
 from __future__ import annotations
@@ -28,6 +32,7 @@ import subprocess
 import sys
 import tempfile
 import textwrap
+import threading
 import time
 import uuid
 from pathlib import Path
@@ -301,6 +306,66 @@ def run_rabbitmq(kills: int, *, url: str = AMQP_URL, pause_heartbeat_s: int = 10
     return out
 
 
+def _stall(fn: Any) -> tuple[float, float]:
+    """Run ``fn`` while a thread sleeps in 5 ms steps; return (call seconds, the thread's longest stall)."""
+    gaps: list[float] = []
+    stop = threading.Event()
+
+    def tick() -> None:
+        last = time.perf_counter()
+        while not stop.is_set():
+            time.sleep(0.005)
+            now = time.perf_counter()
+            gaps.append(now - last)
+            last = now
+
+    thread = threading.Thread(target=tick)
+    thread.start()
+    began = time.perf_counter()
+    fn()
+    took = time.perf_counter() - began
+    stop.set()
+    thread.join()
+    return took, max(gaps, default=took)
+
+
+def run_gil_probe() -> list[dict[str, Any]]:
+    """Does each long native call of the pipeline release the GIL?  A thread's stall during it says.
+
+    A heartbeat thread living beside the pipeline would stall exactly as long as the probe thread;
+    the worker's heartbeat lives in the main process instead, which runs none of these calls.
+    """
+    import cv2
+    import numpy as np
+    import open3d as o3d
+    from scipy.spatial import cKDTree
+
+    rng = np.random.default_rng(0)
+    left = rng.integers(0, 255, (960, 1280), dtype=np.uint8)
+    right = np.roll(left, 8, axis=1)
+    sgbm = cv2.StereoSGBM_create(0, 128, 5)
+    points = rng.random((400_000, 3))
+    tree = cKDTree(points)
+    u, v = np.meshgrid(np.linspace(0, 1, 300), np.linspace(0, 1, 300))
+    surface = np.stack([u.ravel(), v.ravel(), 0.1 * np.sin(6 * u.ravel()) * np.cos(5 * v.ravel())], axis=1)
+    cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(surface))
+    cloud.estimate_normals()
+    calls = [
+        ("OpenCV StereoSGBM.compute, 1280 x 960, three times", lambda: [sgbm.compute(left, right) for _ in range(3)]),
+        ("scipy cKDTree.query, 400 000 points, k = 8", lambda: tree.query(points, k=8)),
+        (
+            "Open3D create_from_point_cloud_poisson, 90 000 points, depth 9",
+            lambda: o3d.geometry.TriangleMesh.create_from_point_cloud_poisson(cloud, depth=9),
+        ),
+    ]
+    out = []
+    for label, fn in calls:
+        took, stall = _stall(fn)
+        out.append({"call": label, "seconds": round(took, 2), "thread_stall_s": round(stall, 3)})
+        print(f"  {label}: {took:.2f} s, a sleeping thread stalled up to {stall:.3f} s", flush=True)
+    return out
+
+
 def main() -> int:
     """Run both measurements, print them, write benchmarks/results/failover.json."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -309,7 +374,11 @@ def main() -> int:
     parser.add_argument("--out", type=Path, default=None)
     args = parser.parse_args()
     started = time.perf_counter()
-    result = {"leases": run_leases(args.kills, args.pauses), "rabbitmq": run_rabbitmq(args.kills)}
+    result = {
+        "leases": run_leases(args.kills, args.pauses),
+        "rabbitmq": run_rabbitmq(args.kills),
+        "gil": run_gil_probe(),
+    }
     print(result)
     common.write_results("failover", result, quick=False, started=started, out=args.out)
     return 0 if result["leases"]["duplicates"] == 0 else 1

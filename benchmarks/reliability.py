@@ -27,7 +27,7 @@ from pathlib import Path
 from typing import Any
 
 from benchmarks import common
-from benchmarks.failover import run_leases, run_rabbitmq
+from benchmarks.failover import run_gil_probe, run_leases, run_rabbitmq
 from benchmarks.load import percentiles_ms, run_load
 
 FAULTS = "tests/e2e/test_faults.py"
@@ -259,6 +259,13 @@ def failover_table(failover: dict[str, Any]) -> str:
     return "\n".join([head, "|---|---:|---:|---|---|---|", lease_row, amqp_row])
 
 
+def gil_table(probe: list[dict[str, Any]]) -> str:
+    """The GIL probe, as Markdown."""
+    lines = ["| native call | s | longest stall of a sleeping thread, s |", "|---|---:|---:|"]
+    lines += [f"| {p['call']} | {p['seconds']:.2f} | {p['thread_stall_s']:.3f} |" for p in probe]
+    return "\n".join(lines)
+
+
 def write_doc(
     path: Path,
     table: list[dict[str, Any]],
@@ -283,6 +290,7 @@ def write_doc(
         if reused is None
         else f"  Only the lost-worker rows and section were re-measured; the rest is from {reused}.",
         failover=failover_table(failover),
+        gil=gil_table(failover.get("gil", [])),
         promises=promises_table(load["jobs"]),
         corpus=corpus_table(figures.get("cases", [])),
         **{k: v for k, v in load.items() if k != "rss_mb"},
@@ -381,9 +389,14 @@ too, so a job of any length runs once while its worker lives.  A worker that cou
 Redis waits one full lease before reaping, so a Redis restart does not requeue live workers' jobs.
 
 The heartbeat runs in the worker's main process, which runs no pipeline code (prefork pool), so
-a native call that holds the GIL in the pool child cannot delay it: Open3D's pybind11 bindings do
-not release the GIL; OpenCV's bindings and scipy's cKDTree queries do.  The fault test stops the
-pool child outright for longer than the visibility timeout: the lease lives on.  A pool child
+a native call that holds the GIL in the pool child cannot delay it.  It matters: a thread beside
+the pipeline would stall for the whole of Open3D's Poisson reconstruction, which holds the GIL,
+while OpenCV's and scipy's calls release it:
+
+{gil}
+
+The fault test stops the pool child outright for longer than the visibility timeout: the lease
+lives on.  A pool child
 dies with its main process (Celery's prefork sets `PR_SET_PDEATHSIG`); where that is missing, an
 orphaned child stops at its next stage boundary.
 
@@ -496,7 +509,7 @@ def main() -> int:
             outcomes.update(fresh)
         else:
             figures, outcomes = run_suite(Path(tmp))
-    failover = {"leases": run_leases(10, 3), "rabbitmq": run_rabbitmq(10)}
+    failover = {"leases": run_leases(10, 3), "rabbitmq": run_rabbitmq(10), "gil": run_gil_probe()}
     if not args.failover_only:
         load = run_load(20 if args.quick else 200, 2, 50)
     table = rows(figures, outcomes, load, failover)
