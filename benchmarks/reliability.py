@@ -247,8 +247,13 @@ def failover_table(failover: dict[str, Any]) -> str:
         amqp_row = (
             f"| RabbitMQ {amqp['server']} broker, late ack, no fence | {_resume(amqp['kills']) or '–'} s "
             f"({amqp['kills']['n']} kills) | {'–' if handed is None else f'{handed:.1f}'} s (1 pause, AMQP "
-            f"heartbeat {pause['heartbeat_s']} s; Celery's default is 120 s) | nothing tells it: "
-            f"{'both run the job' if pause['second_holder_while_first_alive'] else 'not handed on'} | "
+            f"heartbeat {pause['heartbeat_s']} s; Celery's default is 120 s) | "
+            + (
+                "the message went to a second consumer while the paused one still held it; nothing fences the first"
+                if pause["second_holder_while_first_alive"]
+                else "the message was not handed on"
+            )
+            + " | "
             "redelivered at `consumer_timeout` (30 min by default): a job past it runs twice | "
             "a broker service with a durable volume |"
         )
@@ -396,14 +401,14 @@ while OpenCV's and scipy's calls release it:
 {gil}
 
 The fault test stops the pool child outright for longer than the visibility timeout: the lease
-lives on.  A pool child
-dies with its main process (Celery's prefork sets `PR_SET_PDEATHSIG`); where that is missing, an
-orphaned child stops at its next stage boundary.
+lives on.  A pool child dies with its main process (Celery's prefork sets `PR_SET_PDEATHSIG`);
+where that is missing, an orphaned child stops at its next stage boundary.
 
-In the compose stack the same code runs unchanged (no new service): a worker container whose main
-process is killed is restarted by `restart: unless-stopped` with the same node name but a new
-lease identity (host, pid, random suffix), so its predecessor's lease still lapses; its reaper acts
-once it has reached Redis for one lease, and the job resumes on it or on another replica.
+In the compose stack the same code runs unchanged (no new service).  A worker container whose
+main process (PID 1) is killed exits; another replica's reaper requeues the job once the lease
+lapses, and a container restarted by its restart policy comes back with the same node name but a
+new lease identity (host, pid, random suffix), so its predecessor's lease still lapses, and its
+own reaper acts once it has reached Redis for one lease.
 
 ## What the job service promises, next to what it builds on
 
@@ -415,7 +420,7 @@ Celery configuration, `task_reject_on_worker_lost`
 section APPEND ONLY MODE (github.com/redis/redis, redis.conf).
 
 What bridges the gaps: a job whose worker died is requeued when the worker's lease on it lapses
-(15 s; next section), not after the Redis `visibility_timeout` (3600 s, now only a fallback); a
+(15 s; "A lost worker" above), not after the Redis `visibility_timeout` (3600 s, now only a fallback); a
 redelivered message is dropped when the job is final, when a later dispatch superseded it, or
 while a live worker holds the lease, so a job longer than any timeout runs once; a job the hard
 time limit kills (Celery then acknowledges it) is marked
