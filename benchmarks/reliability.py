@@ -234,7 +234,8 @@ def failover_table(failover: dict[str, Any]) -> str:
     stopped = sum(t["fault"] == "pause" and t["stopped_superseded"] for t in leases["trials"])
     lease_row = (
         f"| leases + reaper, Redis broker (shipped: heartbeat {leases['heartbeat_s']:.0f} s, lease "
-        f"{leases['lease_s']:.0f} s) | {_resume(kills) or '–'} s ({kills['n']} kills) | "
+        f"{leases['lease_s']:.0f} s) | {_resume(kills) or '–'} s ({kills['n']} kills; jobs run or published "
+        f"twice over these and the pauses: {leases['duplicates']}) | "
         f"{_resume(pauses) or '–'} s ({pauses['n']} pauses) | found its attempt superseded and stopped, "
         f"nothing published ({stopped} of {pauses['n']}) | runs once: a redelivery while the lease lives "
         "is dropped (fault test) | nothing: every worker's heartbeat thread |"
