@@ -23,7 +23,8 @@ from scripts import localrun
 from shared.jobs import JobStore
 from tests.utils.redis_server import RedisProcess, free_port
 
-#: Test knobs: a killed worker's job is redelivered after ~visibility + restore interval.
+#: Test knobs: short time limits and fast heartbeats (a lost worker's job resumes when its lease,
+#: a few heartbeats, lapses; the visibility timeout is only the fallback redelivery).
 TEST_ENV = {
     "MARSPRINT_JOB_TIME_LIMIT_S": "25",
     "MARSPRINT_JOB_KILL_GRACE_S": "2",
