@@ -558,7 +558,7 @@ def _cached_rectification(pair: Pair) -> tuple[np.ndarray, np.ndarray, Calibrati
             return data["left"], data["right"], Calibration.model_validate(meta["calib"]), meta["info"]
     from benchmarks.rectification import _models
     from services.worker.pipeline.rectify import rectify_pair
-    from services.worker.pipeline.run import _rover_up_in_print_camera
+    from services.worker.pipeline.run import rover_up_in_print_camera
 
     left, right = load_raw(pair)
     left_model, right_model = _models(pair.folder)
@@ -568,7 +568,7 @@ def _cached_rectification(pair: Pair) -> tuple[np.ndarray, np.ndarray, Calibrati
         "model": left_model.kind + (" (nominal)" if rect.info["approximate"] else ""),
         "approximate": bool(rect.info["approximate"]),
         "median_abs_dy_px": rect.residuals.get("median_abs_dy_px"),
-        "up": None if rotation is None else _rover_up_in_print_camera(np.asarray(rotation)).tolist(),
+        "up": None if rotation is None else rover_up_in_print_camera(np.asarray(rotation)).tolist(),
     }
     grey_l, grey_r = to_grey(rect.left), to_grey(rect.right)
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -582,9 +582,9 @@ def _cached_rectification(pair: Pair) -> tuple[np.ndarray, np.ndarray, Calibrati
 
 def learned_status(method: StereoMethod) -> str | None:
     """Why a learned matcher cannot run here (``"not configured"`` …), or None when it can."""
-    from services.worker.pipeline.learned import learned_settings
+    from shared.config import get_settings
 
-    if method in (StereoMethod.raft, StereoMethod.raft_realtime) and not learned_settings().raft_weights:
+    if method in (StereoMethod.raft, StereoMethod.raft_realtime) and not get_settings().raft_weights:
         return "not configured (MARSPRINT_RAFT_WEIGHTS unset)"
     return None
 
@@ -613,6 +613,8 @@ def match(
         Why it did not run (weights not configured, extras missing), else None.
     """
     from services.worker.pipeline.stereo import compute_disparity
+    from services.worker.prepare import learned_config
+    from shared.config import get_settings
 
     reason = learned_status(method)
     if reason:
@@ -623,7 +625,10 @@ def match(
         if study_range and method in STUDY_STEREO:
             disp = compute_disparity(left, right, method, params)
         else:
-            disp = compute_disparity(left, right, method, params, calib=calib, depth_range_m=DEPTH_RANGE)
+            disp = compute_disparity(
+                left, right, method, params, calib=calib, depth_range_m=DEPTH_RANGE,
+                learned=learned_config(get_settings()), learned_params=DEFAULT_PARAMS.learned,
+            )  # fmt: skip
     except (MissingWeightsError, ExtrasMissingError) as exc:
         return None, 0.0, f"{exc.code}: {exc.detail}"
     return disp, time.perf_counter() - start, None

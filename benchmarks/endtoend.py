@@ -68,8 +68,9 @@ def run_scene(scene: synth.SyntheticScene, label: str, options: JobOptions, out_
         surface scores (against the true surface), printability and stage timings.
     """
     truth = run.GroundTruth(scene.disparity_gt, scene.surface_vertices, scene.surface_faces)
+    job = run.RunInput(scene.left, scene.right, scene.calib, up=scene.up, ground_truth=truth)
     start = time.perf_counter()
-    report = run.reconstruct(scene.left, scene.right, scene.calib, options, out_dir, up=scene.up, ground_truth=truth)
+    report = run.reconstruct(job, run.RunContext(options, out_dir)).to_json()
     seconds = time.perf_counter() - start
     gt = report["ground_truth"]
     disp, surface, printed = gt["disparity"], gt["surface"], report["printable"]

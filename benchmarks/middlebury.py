@@ -34,6 +34,8 @@ from services.worker.pipeline.metrics.stereo import middlebury_metrics
 from services.worker.pipeline.params import DEFAULT_PARAMS, StereoParams
 from services.worker.pipeline.pfm import read_pfm
 from services.worker.pipeline.stereo import CLASSICAL_METHODS, compute_disparity
+from services.worker.prepare import learned_config
+from shared.config import get_settings
 from shared.errors import MissingWeightsError
 from shared.schemas import Calibration, StereoMethod
 
@@ -70,7 +72,7 @@ def iter_scenes(data_dir: Path, names: list[str] | None) -> Iterator[Scene]:
     if names:
         wanted = {n.lower() for n in names}
         folders = [p for p in folders if p.name.lower() in wanted]
-    limit = DEFAULT_PARAMS.inputs.max_image_pixels
+    limit = get_settings().max_image_pixels
     for folder in folders:
         # Several calib.json files hold nulls (no published calibration): only ndisp is needed here.
         ndisp = json.loads((folder / "calib.json").read_text(encoding="utf-8")).get("ndisp")
@@ -98,13 +100,18 @@ def evaluate_with_map(
     scene: Scene, method: StereoMethod, params: StereoParams, calibrated_all: bool
 ) -> tuple[dict[str, Any], np.ndarray]:
     """Score one method on one scene; also return its (H, W) float32 disparity, NaN invalid."""
-    grey_l, grey_r, _ = prepare_pair(scene.left, scene.right, None, DEFAULT_PARAMS.inputs)
+    grey_l, grey_r, _ = prepare_pair(
+        scene.left, scene.right, None, DEFAULT_PARAMS.inputs, max_work_pixels=get_settings().max_work_pixels
+    )
     if grey_l.shape != scene.gt.shape:
         raise SystemExit(f"{scene.name}: working size {grey_l.shape} differs from the GT {scene.gt.shape}")
     use_calibrated = calibrated_all or method not in STUDY_METHODS
     bound = scene.ndisp if use_calibrated else None
     start = time.perf_counter()
-    disp = compute_disparity(grey_l, grey_r, method, params, max_disparity=bound)
+    disp = compute_disparity(
+        grey_l, grey_r, method, params, max_disparity=bound,
+        learned=learned_config(get_settings()), learned_params=DEFAULT_PARAMS.learned,
+    )  # fmt: skip
     seconds = time.perf_counter() - start
     row: dict[str, Any] = {"scene": scene.name, "method": method.value, "ndisp": bound or params.num_disparities}
     row.update(middlebury_metrics(disp, scene.gt))

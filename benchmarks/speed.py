@@ -38,6 +38,7 @@ from services.worker.pipeline.pointcloud import backproject, clean_cloud
 from services.worker.pipeline.printable import make_printable
 from services.worker.pipeline.resources import StageClock
 from services.worker.pipeline.types import Mesh
+from shared.config import get_settings
 from shared.schemas import STUDY_CALIBRATION, CompletionMethod, JobOptions, PrintMode
 
 #: Our run of the study's job: same matcher, completion, route and resolution, OBJ output.
@@ -46,6 +47,12 @@ STUDY_JOB = common.study_options()
 MARS_PAIR = "m20_ncam_sol1700_sclk0817856923_t01"
 SIZES_MP = (0.25, 0.5, 1.0, 2.0)
 POINT_COUNTS = (10_000, 30_000, 100_000, 300_000)
+
+
+def _job(left: np.ndarray, right: np.ndarray, calib: Any, options: JobOptions, out: Path, up: Any) -> dict[str, Any]:
+    # One job as a worker runs it: the deployment's work-size limit, the report as metrics.json holds it.
+    ctx = run.RunContext(options, out, max_work_pixels=get_settings().max_work_pixels)
+    return run.reconstruct(run.RunInput(left, right, calib, up=up), ctx).to_json()
 
 
 def _stage_rss(resources: dict[str, Any]) -> dict[str, float]:
@@ -69,7 +76,7 @@ def warm_up(scene: synth.SyntheticScene, tmp: Path) -> None:
     left, right = (cv2.resize(img, size, interpolation=cv2.INTER_AREA) for img in (scene.left, scene.right))
     study_way.study_job(left, right, tmp / "warm-study", calib=calib)
     for k, options in enumerate((STUDY_JOB, JobOptions())):
-        run.reconstruct(left, right, calib, options, tmp / f"warm-{k}", up=scene.up)
+        _job(left, right, calib, options, tmp / f"warm-{k}", scene.up)
 
 
 def job_comparison(case: str, left: np.ndarray, right: np.ndarray, calib: Any, up: Any, tmp: Path) -> dict[str, Any]:
@@ -107,7 +114,7 @@ def job_comparison(case: str, left: np.ndarray, right: np.ndarray, calib: Any, u
         }
     ]
     for way, options in (("ours, the same job", STUDY_JOB), ("ours, default", JobOptions())):
-        report = run.reconstruct(left, right, calib, options, tmp / f"{case}-{len(rows)}", up=up)
+        report = _job(left, right, calib, options, tmp / f"{case}-{len(rows)}", up)
         rows.append(
             {
                 "case": case,
@@ -203,7 +210,7 @@ def large_job(tmp: Path, quick: bool, size: int = 1024) -> dict[str, Any]:
     rows: list[dict[str, Any]] = []
     ways = [("ours, default", JobOptions())] + ([] if quick else [("ours, the study's configuration", STUDY_JOB)])
     for way, options in ways:
-        report = run.reconstruct(scene.left, scene.right, scene.calib, options, tmp / f"large-{len(rows)}", up=scene.up)
+        report = _job(scene.left, scene.right, scene.calib, options, tmp / f"large-{len(rows)}", scene.up)
         res = report["resources"]
         rows.append(
             {
@@ -302,7 +309,7 @@ def size_scaling(sizes: tuple[float, ...], tmp: Path) -> dict[str, Any]:
             left, right = scene.left, scene.right
         else:
             left, right = (cv2.resize(img, (w, h), interpolation=cv2.INTER_AREA) for img in (scene.left, scene.right))
-        report = run.reconstruct(left, right, big_calib.rescaled(w, h), JobOptions(), tmp / f"mp{mp}", up=scene.up)
+        report = _job(left, right, big_calib.rescaled(w, h), JobOptions(), tmp / f"mp{mp}", scene.up)
         res = report["resources"]
         rows.append(
             {

@@ -1,4 +1,9 @@
-"""The one ``Settings`` object for the API, the worker and Celery (env vars ``MARSPRINT_*``)."""
+"""The one ``Settings`` object for the API, the worker and Celery (env vars ``MARSPRINT_*``).
+
+Deployment limits and wiring live here only; what a user chooses per job is
+``shared.schemas.JobOptions``.  The pipeline never reads this object: the worker layer
+(``services/worker/prepare.py``) turns it into the pipeline's typed arguments.
+"""
 
 from __future__ import annotations
 
@@ -17,22 +22,23 @@ class Settings(BaseSettings):
 
     # --- inputs -------------------------------------------------------------------------
     max_image_pixels: int = Field(
-        default=16_000_000, gt=0, description="Largest accepted image, pixels (each eye)."
+        default=16_000_000,
+        gt=0,
+        description="Largest accepted image, pixels (each eye): beyond a 16 MP Navcam mosaic a job is not "
+        "interactive.",
     )
     max_upload_bytes: int = Field(default=50 * 1024 * 1024, gt=0, description="Largest accepted upload, bytes.")
     max_work_pixels: int = Field(
         default=1_400_000,
         gt=0,
-        description="Images above this pixel count are downscaled before matching (keeps jobs bounded).",
+        description="Images above this pixel count are downscaled before matching: SGBM memory grows with "
+        "W·H·ndisp (~1.3 MP fits 2 GB).",
     )
 
     # --- learned stereo -------------------------------------------------------------------
     device: str | None = Field(default=None, description="Torch device override (cpu, cuda, cuda:1).")
     raft_weights: str | None = Field(default=None, description="Path or URL of a RAFT-Stereo checkpoint.")
     raft_weights_sha256: str | None = Field(default=None, description="Expected SHA-256 of the checkpoint.")
-    raft_iters: int | None = Field(
-        default=None, ge=1, le=64, description="RAFT-Stereo GRU iterations (None = the config's: 32, realtime 7)."
-    )
     weights_dir: Path = Field(default=Path("weights"), description="Where bundled weights are extracted.")
 
     # --- rover image sources (NASA raw-image APIs) -------------------------------------------
@@ -64,7 +70,7 @@ class Settings(BaseSettings):
     )
 
     # --- service --------------------------------------------------------------------------
-    redis_url: str = Field(default="redis://127.0.0.1:6379/0", description="Broker, result backend, job store.")
+    redis_url: str = Field(default="redis://127.0.0.1:6379/0", description="Redis: Celery broker and job store.")
     artifact_dir: Path = Field(default=Path("var/artifacts"), description="Local artifact store root.")
     api_host: str = Field(default="127.0.0.1")
     api_port: int = Field(default=8000, gt=0, lt=65536)

@@ -155,8 +155,18 @@ class Calibration(BaseModel):
 STUDY_CALIBRATION = Calibration(fx=452.67, fy=452.67, cx=320.0, cy=240.0, baseline_m=0.2432, width=640, height=480)
 
 
+#: Farthest depth kept for raw rover frames when the user sets none, metres.  The study's 10 m
+#: suits its fixed calibration; rectified Navcam depth stays usable (≤ 0.5 m error at 0.25 px)
+#: to about 25 m, and a mast view's ground runs well past 10 m.
+RAW_FRAMES_DEPTH_MAX_M = 25.0
+
+
 class JobOptions(BaseModel):
-    """What a user can choose for one reconstruction."""
+    """What a user can choose for one reconstruction: each default and bound is stated here only.
+
+    The pipeline's parameter models (``PrintParams``, ``CloudParams``) take these values; the
+    CLI's flags carry the same names (``--print-size-mm`` …), and so do the report's keys.
+    """
 
     model_config = ConfigDict(
         extra="forbid",
@@ -165,33 +175,75 @@ class JobOptions(BaseModel):
     )
 
     stereo: StereoMethod = Field(
-        default=StereoMethod.sgbm_refined, description="Stereo matcher.", examples=["sgbm-refined"]
+        default=StereoMethod.sgbm_refined,
+        description="Stereo matcher. Default sgbm-refined: the most accurate method that needs no GPU or weights.",
+        examples=["sgbm-refined"],
     )
     completion: CompletionMethod = Field(
-        default=CompletionMethod.default, description="Surface completion strategy.", examples=["default"]
+        default=CompletionMethod.default,
+        description="Surface completion strategy. Default `default` (= terrain): keeps every measured depth and "
+        "fills holes smoothly.",
+        examples=["default"],
     )
-    print_mode: PrintMode = Field(default=PrintMode.solid, description="Printable route.", examples=["solid"])
+    print_mode: PrintMode = Field(
+        default=PrintMode.solid,
+        description="Printable route. Default solid: a terrain tile with walls and a flat base, closed by "
+        "construction; voxel is the study's repair.",
+        examples=["solid"],
+    )
     print_size_mm: float = Field(
-        default=120.0, ge=10.0, le=1000.0, description="Longest horizontal side of the print, mm."
+        default=120.0,
+        ge=10.0,
+        le=1000.0,
+        description="Longest horizontal side of the print, mm. Default 120 mm fits common 200 mm beds with margin; "
+        "10 mm is about the smallest legible relief on a 0.4 mm nozzle.",
     )
     base_thickness_mm: float = Field(
-        default=3.0, ge=0.5, le=50.0, description="Thickness of the flat base under the lowest point, mm."
+        default=3.0,
+        ge=0.5,
+        le=50.0,
+        description="Thickness of the flat base under the lowest point, mm. Default 3 mm: stiff enough not to "
+        "warp in PLA.",
     )
     vertical_exaggeration: float = Field(
-        default=1.0, ge=0.1, le=10.0, description="Factor applied to heights above the base."
+        default=1.0,
+        ge=0.1,
+        le=10.0,
+        description="Factor applied to heights above the base. Default 1: true relief, so shapes compare.",
     )
     formats: list[OutputFormat] = Field(
         default_factory=lambda: [OutputFormat.stl, OutputFormat.obj, OutputFormat.threemf],
         min_length=1,
-        description="Printable mesh formats to write.",
+        description="Printable mesh formats to write. Default all three: STL for slicers, OBJ and 3MF keep the "
+        "observed/inferred colours.",
     )
     max_disparity: int | None = Field(
-        default=None, gt=0, le=1024, description="Upper bound of the disparity search, pixels."
+        default=None,
+        gt=0,
+        le=1024,
+        description="Upper bound of the disparity search, pixels. Default none: derived from the calibration and "
+        "the depth range.",
     )
-    depth_min_m: float = Field(default=0.05, gt=0, description="Nearest depth kept, metres.")
-    depth_max_m: float = Field(default=10.0, gt=0, description="Farthest depth kept, metres.")
-    voxel_resolution: int = Field(default=220, ge=32, le=512, description="Voxel route: cells along the longest side.")
-    raft_iters: int | None = Field(default=None, ge=1, le=64, description="RAFT-Stereo GRU iterations.")
+    depth_min_m: float = Field(default=0.05, gt=0, description="Nearest depth kept, metres. Default 0.05 (the study).")
+    depth_max_m: float = Field(
+        default=10.0,
+        gt=0,
+        description="Farthest depth kept, metres. Default 10 (the study: beyond it Navcam depth error exceeds 1 m); "
+        f"raw rover frames default to {RAW_FRAMES_DEPTH_MAX_M:g} when it is not set.",
+    )
+    voxel_resolution: int = Field(
+        default=220,
+        ge=32,
+        le=512,
+        description="Voxel route: cells along the longest side. Default 220 (the study); below 32 relief is lost, "
+        "above 512 memory grows past a worker's share.",
+    )
+    raft_iters: int | None = Field(
+        default=None,
+        ge=1,
+        le=64,
+        description="RAFT-Stereo GRU iterations. Default none: the checkpoint's own (32; realtime 7).",
+    )
 
     @field_validator("formats")
     @classmethod
@@ -203,6 +255,12 @@ class JobOptions(BaseModel):
         if self.depth_max_m <= self.depth_min_m:
             raise ValueError("depth_max_m must exceed depth_min_m")
         return self
+
+    def for_raw_frames(self) -> JobOptions:
+        """Return these options for raw rover frames: ``depth_max_m`` defaults to 25 m when not set."""
+        if "depth_max_m" in self.model_fields_set:
+            return self
+        return self.model_copy(update={"depth_max_m": RAW_FRAMES_DEPTH_MAX_M})
 
 
 # --- the job service ----------------------------------------------------------------------

@@ -23,6 +23,7 @@ from services.worker.celery_app import app
 from shared.config import Settings, get_settings
 from shared.errors import CancelledError, InputError, PipelineError, StorageError
 from shared.jobs import TASK_NAME, JobStore, StoredArtifact
+from shared.report import MetricsReport
 from shared.schemas import ARTIFACT_MEDIA_TYPES, JobError, JobKind, JobStatus, TaskPayload
 from shared.storage import ArtifactStore, store_from_settings
 
@@ -192,40 +193,28 @@ def _discard(store: ArtifactStore, job_id: str) -> None:
 
 def _run_pipeline(
     task: TaskPayload, tmp: Path, out_dir: Path, settings: Settings, store: ArtifactStore, hooks: _JobHooks
-) -> dict[str, Any]:
+) -> MetricsReport:
+    from services.worker import prepare
     from services.worker.pipeline import run
 
+    ctx = prepare.run_context(
+        settings, task.options, out_dir, progress=hooks.progress, should_cancel=hooks.should_cancel
+    )
     if task.kind is JobKind.rover and task.source is not None:
-        return run.reconstruct_rover(
-            task.source.mission.value,
-            task.source.sol,
-            task.source.sclk,
-            task.source.camera.value,
-            task.options,
-            out_dir,
-            settings=settings,
-            params=run.params_for(settings),
-            progress=hooks.progress,
-            should_cancel=hooks.should_cancel,
+        job = prepare.fetch_rover_pair(
+            task.source, settings, out_dir / "source", progress=hooks.progress, should_cancel=hooks.should_cancel
         )
+        return run.reconstruct(job, ctx)
     if task.inputs is None:
         raise InputError("upload job without stored inputs")
     job_id = str(task.job_id)
+    hooks.progress("inputs", 0.0)
     left = store.fetch(job_id, task.inputs.left, tmp / task.inputs.left)
     right = store.fetch(job_id, task.inputs.right, tmp / task.inputs.right)
     calib = None
     if task.inputs.calibration is not None:
         calib = store.fetch(job_id, task.inputs.calibration, tmp / task.inputs.calibration)
-    return run.reconstruct_files(
-        left,
-        right,
-        calib,
-        task.options,
-        out_dir,
-        params=run.params_for(settings),
-        progress=hooks.progress,
-        should_cancel=hooks.should_cancel,
-    )
+    return run.reconstruct(prepare.load_pair(left, right, calib, settings), ctx)
 
 
 def _publish(store: ArtifactStore, job_id: str, out_dir: Path) -> list[StoredArtifact]:

@@ -251,8 +251,7 @@ def test_prepare_pair_refuses_calibration_of_other_aspect() -> None:
 
 def test_prepare_pair_downsizes_to_work_pixels_with_calibration() -> None:
     calib = Calibration.parse({**GOOD, "ndisp": 96})
-    params = DEFAULT_PARAMS.inputs.model_copy(update={"max_work_pixels": 160 * 120})
-    gl, gr, out = prepare_pair(_texture(480, 640), _texture(480, 640, 1), calib, params)
+    gl, gr, out = prepare_pair(_texture(480, 640), _texture(480, 640, 1), calib, INPUTS, max_work_pixels=160 * 120)
     assert gl.shape == gr.shape == (120, 160)
     assert out is not None and (out.width, out.height) == (160, 120)
     assert out.fx == pytest.approx(125.0) and out.ndisp == 24

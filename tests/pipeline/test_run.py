@@ -10,7 +10,9 @@ import pytest
 import trimesh
 
 from services.worker.pipeline import run, synth
-from shared.errors import CancelledError
+from services.worker.pipeline.run import RunContext, RunInput
+from shared.errors import CancelledError, InputError
+from shared.report import MetricsReport
 from shared.schemas import STUDY_CALIBRATION, CompletionMethod, JobOptions, OutputFormat, PrintMode
 
 
@@ -25,14 +27,15 @@ def _truth(scene: synth.SyntheticScene) -> run.GroundTruth:
 
 def test_feature_reconstruct_scores_against_truth(scene: synth.SyntheticScene, tmp_path: Path) -> None:
     stages: list[tuple[str, float]] = []
-    report = run.reconstruct(
-        scene.left, scene.right, scene.calib, JobOptions(), tmp_path,
-        progress=lambda s, f: stages.append((s, f)), up=scene.up, ground_truth=_truth(scene),
-    )
+    job = RunInput(scene.left, scene.right, scene.calib, up=scene.up, ground_truth=_truth(scene))
+    report = run.reconstruct(job, RunContext(JobOptions(), tmp_path, progress=lambda s, f: stages.append((s, f))))
     fractions = [f for _, f in stages]
     assert fractions == sorted(fractions) and fractions[-1] == 1.0
     on_disk = json.loads((tmp_path / "metrics.json").read_text())
-    assert on_disk["printable"] == report["printable"]
+    # The file is the typed report, and reads back as one.
+    assert MetricsReport.model_validate(on_disk) == report
+    assert on_disk["printable"] == report.to_json()["printable"]
+    assert on_disk["printable"]["print_mode"] == "solid"
     assert on_disk["printable"]["watertight"] is True
     assert on_disk["input"]["calibration_assumed"] is False
     gt = on_disk["ground_truth"]
@@ -54,17 +57,17 @@ def test_feature_formats_and_voxel_route(scene: synth.SyntheticScene, tmp_path: 
         completion=CompletionMethod.poisson, print_mode=PrintMode.voxel, formats=[OutputFormat.stl],
         voxel_resolution=96,
     )
-    report = run.reconstruct(scene.left, scene.right, scene.calib, options, tmp_path, up=scene.up)
+    report = run.reconstruct(RunInput(scene.left, scene.right, scene.calib, up=scene.up), RunContext(options, tmp_path))
     assert (tmp_path / "printable.stl").exists()
     assert not (tmp_path / "printable.obj").exists()
-    assert report["printable"]["watertight"] is True
-    assert report["completion"]["method"] == "poisson"
+    assert report.printable.watertight is True
+    assert report.completion.method is CompletionMethod.poisson
 
 
 def test_feature_missing_calibration_is_reported(scene: synth.SyntheticScene, tmp_path: Path) -> None:
-    report = run.reconstruct(scene.left, scene.right, None, JobOptions(formats=[OutputFormat.stl]), tmp_path)
-    assert report["input"]["calibration_assumed"] is True
-    assert any("not metric" in note for note in report["notes"])
+    report = run.reconstruct(RunInput(scene.left, scene.right), RunContext(JobOptions(formats=["stl"]), tmp_path))
+    assert report.input.calibration_assumed is True
+    assert any("not metric" in note for note in report.notes)
 
 
 def test_exception_cancel_stops_at_a_stage_boundary(scene: synth.SyntheticScene, tmp_path: Path) -> None:
@@ -75,32 +78,29 @@ def test_exception_cancel_stops_at_a_stage_boundary(scene: synth.SyntheticScene,
 
     with pytest.raises(CancelledError) as err:
         run.reconstruct(
-            scene.left, scene.right, scene.calib, JobOptions(), tmp_path,
-            progress=lambda s, f: seen.append(s), should_cancel=should_cancel,
+            RunInput(scene.left, scene.right, scene.calib),
+            RunContext(JobOptions(), tmp_path, progress=lambda s, f: seen.append(s), should_cancel=should_cancel),
         )
     assert err.value.fields["stage"] == "printable"
     assert not (tmp_path / "printable.stl").exists()
 
 
-def test_smoke_reconstruct_files_round_trip(scene: synth.SyntheticScene, tmp_path: Path) -> None:
-    synth.write_scene(scene, tmp_path / "in")
-    report = run.reconstruct_files(
-        tmp_path / "in" / "left.png",
-        tmp_path / "in" / "right.png",
-        tmp_path / "in" / "calib.json",
-        JobOptions(formats=[OutputFormat.stl]),
-        tmp_path / "out",
-    )
-    assert report["input"]["width"] == 320
-    assert report["printable"]["watertight"] is True
+def test_smoke_work_pixel_limit_downscales_matching(scene: synth.SyntheticScene, tmp_path: Path) -> None:
+    ctx = RunContext(JobOptions(formats=[OutputFormat.stl]), tmp_path, max_work_pixels=160 * 120)
+    report = run.reconstruct(RunInput(scene.left, scene.right, scene.calib, up=scene.up), ctx)
+    assert (report.input.width, report.input.height) == (320, 240)
+    assert (report.input.work_width, report.input.work_height) == (160, 120)
+    assert report.printable.watertight is True
 
 
-def test_feature_settings_limits_reach_the_pipeline() -> None:
-    from shared.config import Settings
+def test_exception_calibration_and_camera_models_are_exclusive(scene: synth.SyntheticScene, tmp_path: Path) -> None:
+    job = RunInput(scene.left, scene.right, scene.calib, camera_models=(object(), object()))
+    with pytest.raises(InputError, match="not both"):
+        run.reconstruct(job, RunContext(JobOptions(), tmp_path))
 
-    params = run.params_for(Settings(max_image_pixels=1234, max_work_pixels=999))
-    assert params.inputs.max_image_pixels == 1234
-    assert params.inputs.max_work_pixels == 999
-    # The API and the pipeline start from the same limits.
-    defaults = run.params_for(Settings())
-    assert defaults.inputs == run.DEFAULT_PARAMS.inputs
+
+def test_feature_raw_frames_default_to_the_rover_depth_range() -> None:
+    from shared.schemas import RAW_FRAMES_DEPTH_MAX_M
+
+    assert JobOptions().for_raw_frames().depth_max_m == RAW_FRAMES_DEPTH_MAX_M
+    assert JobOptions(depth_max_m=8.0).for_raw_frames().depth_max_m == 8.0

@@ -81,3 +81,29 @@ def test_task_payload_round_trip_and_kind_rules():
         TaskPayload(job_id=uuid.uuid4(), kind=JobKind.upload, options=JobOptions())
     with pytest.raises(ValidationError, match="needs a source"):
         TaskPayload(job_id=uuid.uuid4(), kind=JobKind.rover, options=JobOptions())
+
+
+def test_every_job_option_states_its_default_and_reason() -> None:
+    from shared.schemas import JobOptions
+
+    for name, info in JobOptions.model_fields.items():
+        assert info.description and "Default" in info.description, name
+
+
+def test_metrics_report_round_trips_and_leaves_out_what_does_not_apply() -> None:
+    from shared.report import MetricsReport
+
+    example = MetricsReport.model_json_schema()["$defs"]
+    sections = {
+        name: example[model]["examples"][0]
+        for name, model in [
+            ("input", "InputReport"), ("stereo", "StereoReport"), ("cloud", "CloudReport"),
+            ("completion", "CompletionReport"), ("printable", "PrintableReport"), ("resources", "ResourcesReport"),
+        ]
+    }  # fmt: skip
+    report = MetricsReport.model_validate(
+        {"schema_version": 2, "options": {}, **sections, "artifacts": ["printable.stl"], "notes": []}
+    )
+    data = report.to_json()
+    assert "source" not in data and "ground_truth" not in data and data["printable"]["print_mode"] == "solid"
+    assert MetricsReport.model_validate(data) == report

@@ -6,7 +6,7 @@ import pytest
 import redis
 from celery.exceptions import SoftTimeLimitExceeded, TimeLimitExceeded
 
-from services.worker import celery_app, tasks
+from services.worker import celery_app, prepare, tasks
 from services.worker.pipeline import run
 from shared.config import Settings
 from shared.errors import CancelledError, NoTextureError, StorageError
@@ -48,13 +48,20 @@ def run_it(env, payload):
     return tasks.run_job(payload, worker="celery@test", settings=settings, jobs=jobs, store=store)
 
 
+def fake_load_pair(left, right, calibration, settings):
+    """Replaces prepare.load_pair: the stored files' paths stand in for the decoded pair."""
+    return (left, right, calibration)
+
+
 class FakePipeline:
-    """Replaces run.reconstruct_files: records its call, reports progress, writes artifacts."""
+    """Replaces run.reconstruct: records its call, reports progress, writes artifacts."""
 
     def __init__(self, jobs, raise_exc=None, cancel_at=None):
         self.jobs, self.raise_exc, self.cancel_at, self.calls = jobs, raise_exc, cancel_at, []
 
-    def __call__(self, left, right, calib, options, out_dir, *, progress, should_cancel, **_):
+    def __call__(self, job, ctx):
+        left, right, calib = job
+        options, out_dir, progress, should_cancel = ctx.options, ctx.out_dir, ctx.progress, ctx.should_cancel
         self.calls.append((Path(left).read_bytes(), Path(right).read_bytes(), calib, options))
         for stage, fraction in [("inputs", 0.0), ("stereo", 0.05), ("completion", 0.5), ("export", 0.85)]:
             if stage == self.cancel_at:
@@ -72,10 +79,15 @@ class FakePipeline:
         return {"schema_version": 1}
 
 
+@pytest.fixture(autouse=True)
+def _no_decoding(monkeypatch):
+    monkeypatch.setattr(prepare, "load_pair", fake_load_pair)
+
+
 @pytest.fixture
 def fake(env, monkeypatch):
     pipeline = FakePipeline(env[1])
-    monkeypatch.setattr(run, "reconstruct_files", pipeline)
+    monkeypatch.setattr(run, "reconstruct", pipeline)
     return pipeline
 
 
@@ -115,7 +127,7 @@ def test_cancel_at_a_stage_boundary(env, monkeypatch):
     job_id, payload = submit(jobs, store)
     pipeline = FakePipeline(jobs, cancel_at="completion")
     pipeline.job_id = job_id
-    monkeypatch.setattr(run, "reconstruct_files", pipeline)
+    monkeypatch.setattr(run, "reconstruct", pipeline)
     assert run_it(env, payload)["status"] == "cancelled"
     rec = jobs.get(job_id)
     assert rec.status is JobStatus.cancelled and rec.error_code == "cancelled" and rec.stage == "stereo"
@@ -162,7 +174,7 @@ def test_failures_end_failed_with_a_code(env, monkeypatch, exc, code, fragment):
     job_id, payload = submit(jobs, store)
     pipeline = FakePipeline(jobs, raise_exc=exc)
     pipeline.job_id = job_id
-    monkeypatch.setattr(run, "reconstruct_files", pipeline)
+    monkeypatch.setattr(run, "reconstruct", pipeline)
     result = run_it(env, payload)
     assert result == {"job_id": job_id, "status": "failed", "error": code}
     rec = jobs.get(job_id)
@@ -191,17 +203,25 @@ def test_rover_jobs_call_the_rover_entry_point(env, monkeypatch):
     job_id, payload = submit(jobs, store, kind=JobKind.rover)
     seen = {}
 
-    def fake_rover(mission, sol, sclk, camera, options, out_dir, *, settings, params, progress, should_cancel):
-        seen.update(mission=mission, sol=sol, sclk=sclk, camera=camera, settings=settings, params=params)
-        out_dir.mkdir(parents=True)
-        (out_dir / "metrics.json").write_text("{}")
+    def fake_fetch(source, fetch_settings, out_dir, *, progress, should_cancel):
+        seen.update(source=source, settings=fetch_settings, fetch_dir=out_dir)
+        return "fetched pair"
+
+    def fake_reconstruct(job, ctx):
+        seen.update(job=job, ctx=ctx)
+        ctx.out_dir.mkdir(parents=True, exist_ok=True)
+        (ctx.out_dir / "metrics.json").write_text("{}")
         return {}
 
-    monkeypatch.setattr(run, "reconstruct_rover", fake_rover)
+    monkeypatch.setattr(prepare, "fetch_rover_pair", fake_fetch)
+    monkeypatch.setattr(run, "reconstruct", fake_reconstruct)
     assert run_it(env, payload)["status"] == "succeeded"
-    params = seen.pop("params")
-    assert seen == {"mission": "msl", "sol": 10, "sclk": "123", "camera": "navcam", "settings": settings}
-    assert params.inputs.max_image_pixels == settings.max_image_pixels
+    assert seen["source"] == RoverSource(mission="msl", sol=10, sclk="123", camera="navcam")
+    assert seen["settings"] is settings and seen["fetch_dir"].name == "source"
+    # The pipeline gets the fetched pair, and the deployment's limits and learned configuration.
+    ctx = seen["ctx"]
+    assert seen["job"] == "fetched pair" and ctx.max_work_pixels == settings.max_work_pixels
+    assert ctx.learned.weights_dir == settings.weights_dir and ctx.options.formats == ["stl"]
 
 
 def test_celery_app_is_configured_for_at_least_once_delivery():

@@ -12,6 +12,7 @@ import numpy.typing as npt
 from services.worker.pipeline.jsonio import write_json
 from services.worker.pipeline.progress import ProgressFn
 from shared.errors import InputError
+from shared.report import MetricsReport
 
 __all__ = ["load_float_map", "output_dir", "print_summary", "stderr_progress", "write_json"]
 
@@ -34,16 +35,14 @@ def output_dir(path: str | Path) -> Path:
     return out
 
 
-def print_summary(report: dict[str, object], out: Path) -> None:
+def print_summary(report: MetricsReport, out: Path) -> None:
     """Print a one-line summary of a finished job on stderr."""
-    pr = report.get("printable", {})
-    res = report.get("resources", {})
-    if isinstance(pr, dict) and isinstance(res, dict):
-        print(
-            f"marsprint: wrote {out}/ — watertight={pr.get('watertight')} volume={pr.get('volume_mm3')} mm³ "
-            f"bbox={pr.get('bbox_mm')} mm in {res.get('total_seconds')} s",
-            file=sys.stderr,
-        )
+    pr, res = report.printable, report.resources
+    print(
+        f"marsprint: wrote {out}/ — watertight={pr.watertight} volume={pr.volume_mm3} mm³ "
+        f"bbox={pr.bbox_mm} mm in {res.total_seconds} s",
+        file=sys.stderr,
+    )
 
 
 def load_float_map(path: Path, what: str) -> npt.NDArray[np.float32]:

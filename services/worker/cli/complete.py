@@ -29,7 +29,7 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
         "(fidelity against the visible cloud, topology, timings).",
     )
     p.add_argument("--depth", required=True, type=Path, help="depth map .npy, (H, W) metres, NaN = unknown")
-    p.add_argument("--calib", required=True, type=Path, help="calibration JSON of the depth map's pixel grid")
+    p.add_argument("--calibration", required=True, type=Path, help="calibration JSON of the depth map's pixel grid")
     p.add_argument(
         "--completion",
         choices=[m.value for m in CompletionMethod],
@@ -48,7 +48,7 @@ def load_depth(path: Path) -> npt.NDArray[np.float32]:
 def _run(args: argparse.Namespace) -> int:
     progress = stderr_progress()
     depth = load_depth(args.depth)
-    calib = load_calibration(args.calib)
+    calib = load_calibration(args.calibration)
     height, width = depth.shape
     if (calib.width, calib.height) != (width, height):
         calib = calib.rescaled(width, height)

@@ -6,8 +6,8 @@ import argparse
 from pathlib import Path
 
 from services.worker.cli.common import output_dir, print_summary, stderr_progress
-from services.worker.cli.options import add_job_options, options_from_args
-from services.worker.pipeline import run, synth
+from services.worker.cli.options import add_job_options, learned_from_args, options_from_args
+from shared.config import get_settings
 
 
 def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
@@ -25,25 +25,24 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
 
 
 def _run(args: argparse.Namespace) -> int:
+    from services.worker import prepare
+    from services.worker.pipeline import run, synth
+
+    settings = get_settings()
     options = options_from_args(args)
     out = output_dir(args.out)
     progress = stderr_progress()
     progress("synthesising scene", 0.0)
     scene = synth.make_scene(args.seed)
     synth.write_scene(scene, out / "scene")
-    truth = run.GroundTruth(
-        disparity=scene.disparity_gt, surface_vertices=scene.surface_vertices, surface_faces=scene.surface_faces
-    )
-    report = run.reconstruct(
-        scene.left,
-        scene.right,
-        scene.calib,
-        options,
-        out,
-        progress=progress,
+    job = run.RunInput(
+        left=scene.left,
+        right=scene.right,
+        calibration=scene.calib,
         up=scene.up,
-        ground_truth=truth,
-        extra_report={"scene": {"seed": args.seed, **scene.info}},
+        ground_truth=run.GroundTruth(scene.disparity_gt, scene.surface_vertices, scene.surface_faces),
+        scene={"seed": args.seed, **scene.info},
     )
-    print_summary(report, out)
+    ctx = prepare.run_context(settings, options, out, progress=progress, learned=learned_from_args(args, settings))
+    print_summary(run.reconstruct(job, ctx), out)
     return 0

@@ -16,12 +16,13 @@ import numpy as np
 import numpy.typing as npt
 
 from services.worker.cli.common import load_float_map, output_dir, stderr_progress, write_json
-from services.worker.cli.options import add_learned_options, apply_learned_options
+from services.worker.cli.options import add_learned_options, learned_from_args
 from services.worker.pipeline.inputs import load_calibration, load_image, prepare_pair
 from services.worker.pipeline.metrics.stereo import middlebury_metrics, stereo_proxy_metrics
 from services.worker.pipeline.params import DEFAULT_PARAMS
 from services.worker.pipeline.pfm import read_pfm
-from services.worker.pipeline.stereo import compute_disparity, disparity_search_range, write_disparity_png
+from services.worker.pipeline.stereo import disparity_search_range, match_pair, write_disparity_png
+from shared.config import get_settings
 from shared.errors import ImageFormatError, InputShapeError
 from shared.schemas import StereoMethod
 
@@ -37,7 +38,7 @@ def register(subparsers: Any) -> None:
     parser.add_argument("--left", required=True, type=Path, help="Left (reference) image: PNG, JPEG or TIFF.")
     parser.add_argument("--right", required=True, type=Path, help="Right image, same size as the left.")
     parser.add_argument(
-        "--calib", type=Path, help="Calibration JSON (fx, fy, cx, cy, baseline_m, width, height; ndisp, doffs)."
+        "--calibration", type=Path, help="Calibration JSON (fx, fy, cx, cy, baseline_m, width, height; ndisp, doffs)."
     )
     parser.add_argument("--max-disparity", type=int, help="Upper bound of the disparity search, pixels.")
     parser.add_argument(
@@ -57,18 +58,19 @@ def register(subparsers: Any) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Run the command; return the exit status."""
-    params = DEFAULT_PARAMS
-    apply_learned_options(args)
+    params, settings = DEFAULT_PARAMS, get_settings()
     progress = stderr_progress("marsprint disparity")
     out = output_dir(args.output)
 
     progress("load", 0.0)
-    limit = params.inputs.max_image_pixels
+    limit = settings.max_image_pixels
     left = load_image(args.left, name=str(args.left), max_pixels=limit)
     right = load_image(args.right, name=str(args.right), max_pixels=limit)
-    calib = load_calibration(args.calib) if args.calib else None
+    calib = load_calibration(args.calibration) if args.calibration else None
     gt = _load_gt(args.gt) if args.gt else None
-    grey_l, grey_r, work_calib = prepare_pair(left, right, calib, params.inputs)
+    grey_l, grey_r, work_calib = prepare_pair(
+        left, right, calib, params.inputs, max_work_pixels=settings.max_work_pixels
+    )
     height, width = grey_l.shape
     scale = width / left.shape[1]
 
@@ -76,9 +78,11 @@ def run(args: argparse.Namespace) -> int:
     max_disp = None if args.max_disparity is None else max(1, round(args.max_disparity * scale))
     progress(f"stereo ({method.value})", 0.1)
     start = time.perf_counter()
-    disparity = compute_disparity(
-        grey_l, grey_r, method, params.stereo, calib=work_calib, max_disparity=max_disp, iters=args.raft_iters
-    )
+    match = match_pair(
+        grey_l, grey_r, method, params.stereo, calib=work_calib, max_disparity=max_disp, iters=args.raft_iters,
+        learned=learned_from_args(args, settings), learned_params=params.learned,
+    )  # fmt: skip
+    disparity = match.disparity
     seconds = time.perf_counter() - start
 
     progress("metrics", 0.8)
@@ -90,6 +94,7 @@ def run(args: argparse.Namespace) -> int:
             "width": width,
             "height": height,
             "scale": scale,
+            **({"learned": match.learned_info} if match.learned_info else {}),
         },
         "proxy": stereo_proxy_metrics(grey_l, grey_r, disparity, work_calib),
     }

@@ -1,4 +1,4 @@
-"""``marsprint reconstruct``: a stereo pair (+ calibration) to printable files."""
+"""``marsprint reconstruct``: a stereo pair (+ calibration or camera models) to printable files."""
 
 from __future__ import annotations
 
@@ -6,8 +6,7 @@ import argparse
 from pathlib import Path
 
 from services.worker.cli.common import output_dir, print_summary, stderr_progress
-from services.worker.cli.options import add_job_options, options_from_args
-from services.worker.pipeline import run
+from services.worker.cli.options import add_job_options, learned_from_args, options_from_args
 from shared.config import get_settings
 from shared.errors import InputError
 
@@ -18,12 +17,12 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
         "reconstruct",
         help="reconstruct a printable model from a stereo pair",
         description="Stereo matching → depth → point cloud → completion → printable solid, with a "
-        "metrics report. Give a rectified pair with --calib, or raw rover frames with "
+        "metrics report. Give a rectified pair with --calibration, or raw rover frames with "
         "--left-model/--right-model (CAHV/CAHVOR/CAHVORE) to rectify first.",
     )
     p.add_argument("--left", required=True, type=Path, help="left image (PNG/JPEG/TIFF)")
     p.add_argument("--right", required=True, type=Path, help="right image")
-    p.add_argument("--calib", type=Path, help="calibration JSON (fx, fy, cx, cy, baseline_m, width, height)")
+    p.add_argument("--calibration", type=Path, help="calibration JSON (fx, fy, cx, cy, baseline_m, width, height)")
     p.add_argument("--left-model", type=Path, help="left camera model (API record JSON, PDS3 label, model JSON)")
     p.add_argument("--right-model", type=Path, help="right camera model")
     p.add_argument("-o", "--out", required=True, type=Path, help="output directory")
@@ -32,28 +31,23 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
 
 
 def _run(args: argparse.Namespace) -> int:
+    from services.worker import prepare
+    from services.worker.pipeline import run
+
+    settings = get_settings()
     options = options_from_args(args)
     out = output_dir(args.out)
-    params = run.params_for(get_settings())
+    progress = stderr_progress()
     models = (args.left_model, args.right_model)
     if any(m is not None for m in models):
         if None in models:
             raise InputError("--left-model and --right-model go together")
-        if args.calib is not None:
-            raise InputError("give either --calib or --left-model/--right-model, not both")
-        report = run.reconstruct_models(
-            args.left,
-            args.right,
-            args.left_model,
-            args.right_model,
-            options,
-            out,
-            params=params,
-            progress=stderr_progress(),
-        )
+        if args.calibration is not None:
+            raise InputError("give either --calibration or --left-model/--right-model, not both")
+        job = prepare.load_raw_pair(args.left, args.right, args.left_model, args.right_model, settings)
     else:
-        report = run.reconstruct_files(
-            args.left, args.right, args.calib, options, out, params=params, progress=stderr_progress()
-        )
+        job = prepare.load_pair(args.left, args.right, args.calibration, settings)
+    ctx = prepare.run_context(settings, options, out, progress=progress, learned=learned_from_args(args, settings))
+    report = run.reconstruct(job, ctx)
     print_summary(report, out)
     return 0

@@ -19,8 +19,10 @@ import numpy as np
 from services.worker.pipeline.checks import check_shape
 from services.worker.pipeline.types import FloatArray, IntArray, Mesh
 from shared.errors import DegenerateGeometryError, InputError
+from shared.schemas import OutputFormat
 
 __all__ = [
+    "JOB_ARRAYS",
     "INFERRED_RGB",
     "OBSERVED_RGB",
     "load_mesh",
@@ -29,6 +31,7 @@ __all__ = [
     "write_obj",
     "write_ply_mesh",
     "write_ply_points",
+    "write_job_artifacts",
     "write_stl",
 ]
 
@@ -67,6 +70,57 @@ _RELS = (
 )
 #: Fixed zip timestamps: the same mesh gives the same bytes.
 _ZIP_DATE = (2026, 1, 1, 0, 0, 0)
+
+
+#: Files every job writes besides the printable formats and the preview.
+JOB_ARRAYS = ("disparity.npy", "disparity.png", "depth.npy", "visible_points.ply", "completed.ply")
+
+
+def write_job_artifacts(
+    out_dir: Path,
+    disparity: np.ndarray,
+    depth: np.ndarray,
+    visible_points: FloatArray,
+    completed: Mesh,
+    printed: Mesh,
+    formats: Sequence[OutputFormat],
+    *,
+    header: Sequence[str],
+    metadata: Mapping[str, str],
+) -> list[str]:
+    """Write a job's maps, clouds and printable files into ``out_dir``; return the names written.
+
+    Parameters
+    ----------
+    disparity, depth : (H, W) float32
+        Pixels and metres, NaN invalid.
+    visible_points : (n, 3) float64, metres
+    completed : Mesh
+        Completed surface, camera metres.
+    printed : Mesh
+        Printable solid, millimetres.
+    formats : sequence of OutputFormat
+        Printable formats to write (``printable.<ext>``).
+    header, metadata : OBJ comment lines and 3MF metadata.
+    """
+    from services.worker.pipeline.stereo import write_disparity_png
+
+    np.save(out_dir / "disparity.npy", np.asarray(disparity, dtype=np.float32))
+    write_disparity_png(out_dir / "disparity.png", disparity)
+    np.save(out_dir / "depth.npy", np.asarray(depth, dtype=np.float32))
+    write_ply_points(out_dir / "visible_points.ply", visible_points)
+    write_ply_mesh(out_dir / "completed.ply", completed)
+    written = list(JOB_ARRAYS)
+    for fmt in formats:
+        path = out_dir / f"printable.{fmt.value}"
+        if fmt is OutputFormat.stl:
+            write_stl(path, printed)
+        elif fmt is OutputFormat.obj:
+            write_obj(path, printed, header_lines=header)
+        else:
+            write_3mf(path, printed, metadata=metadata)
+        written.append(path.name)
+    return written
 
 
 def vertex_colors(mesh: Mesh) -> np.ndarray:

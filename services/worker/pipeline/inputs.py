@@ -231,6 +231,8 @@ def prepare_pair(
     right: npt.NDArray[Any],
     calib: Calibration | None,
     params: InputParams,
+    *,
+    max_work_pixels: int | None = None,
 ) -> tuple[npt.NDArray[np.float32], npt.NDArray[np.float32], Calibration | None]:
     """Check a decoded pair, convert it to grey and bring it to the working size.
 
@@ -242,12 +244,15 @@ def prepare_pair(
         Calibration of the pair; rescaled to the image size when it refers to another
         resolution of the same aspect ratio, and again when the pair is downsized.
     params : InputParams
-        ``max_work_pixels``, ``min_texture_std`` and the gradient-texture thresholds.
+        ``min_texture_std`` and the gradient-texture thresholds.
+    max_work_pixels : int, optional
+        Downscale above this many pixels before matching (the deployment's
+        ``MARSPRINT_MAX_WORK_PIXELS``); None matches at the input size.
 
     Returns
     -------
     left, right : (h, w) float32
-        Grey levels in [0, 1] at the working size (h·w ≤ ``params.max_work_pixels``).
+        Grey levels in [0, 1] at the working size (h·w ≤ ``max_work_pixels``).
     calib : Calibration or None
         The calibration at (w, h).
 
@@ -274,10 +279,10 @@ def prepare_pair(
     height, width = grey_l.shape
     if calib is not None and (calib.width, calib.height) != (width, height):
         calib = _calibration_for_size(calib, width, height)
-    if width * height > params.max_work_pixels:
+    if max_work_pixels is not None and width * height > max_work_pixels:
         import cv2
 
-        scale = math.sqrt(params.max_work_pixels / (width * height))
+        scale = math.sqrt(max_work_pixels / (width * height))
         size = (max(1, int(width * scale)), max(1, int(height * scale)))
         grey_l = np.asarray(cv2.resize(grey_l, size, interpolation=cv2.INTER_AREA), dtype=np.float32)
         grey_r = np.asarray(cv2.resize(grey_r, size, interpolation=cv2.INTER_AREA), dtype=np.float32)

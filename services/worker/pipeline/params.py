@@ -1,30 +1,37 @@
 """Every numerical knob of the pipeline, in one frozen model, each default with its reason.
 
-Stages take the sub-model they need as an explicit argument; nothing reads globals.
-``PipelineParams(strict=True)`` (tests) turns on slower invariant checks.
+Stages take the sub-model they need as an explicit argument; nothing reads globals.  What a
+user may set (print size, base, exaggeration, voxel resolution, depth range) is owned by
+``shared.schemas.JobOptions``: the fields here that mirror it take its default and bounds
+(:func:`_job_option`), so a stage called directly behaves as a job with default options.
+Deployment limits (pixel counts) live in ``shared.config.Settings`` only and reach the
+pipeline as arguments built by the worker layer.
 """
 
 from __future__ import annotations
 
-from typing import Literal
+import copy
+from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field
+
+from shared.schemas import JobOptions
 
 
 class _Frozen(BaseModel):
     model_config = ConfigDict(frozen=True, extra="forbid")
 
 
-class InputParams(_Frozen):
-    """Image loading limits."""
+def _job_option(name: str) -> Any:
+    """Return a field with ``JobOptions.<name>``'s default, bounds and description (stated there once)."""
+    info = copy.copy(JobOptions.model_fields[name])
+    info.description = f"JobOptions.{name}: {info.description}"
+    return info
 
-    max_image_pixels: int = Field(
-        16_000_000, description="Reject larger images: beyond a 16 MP Navcam mosaic a job is not interactive."
-    )
-    max_work_pixels: int = Field(
-        1_400_000,
-        description="Downscale above this before matching: SGBM memory grows with W·H·ndisp (~1.3 MP fits 2 GB).",
-    )
+
+class InputParams(_Frozen):
+    """Texture checks on the prepared pair (pixel limits are deployment settings, passed in)."""
+
     min_texture_std: float = Field(
         2.0 / 255.0,
         description="Grey-level std (0..1) below which a pair is rejected as textureless: under 2 levels of 8-bit "
@@ -123,8 +130,8 @@ class StereoParams(_Frozen):
 class CloudParams(_Frozen):
     """Depth, back-projection and clean-up (the study's values)."""
 
-    depth_min_m: float = Field(0.05, description="Study: keep 0.05 < z.")
-    depth_max_m: float = Field(10.0, description="Study: keep z < 10 m — beyond it Navcam depth error exceeds 1 m.")
+    depth_min_m: float = _job_option("depth_min_m")
+    depth_max_m: float = _job_option("depth_max_m")
     stride: int = Field(2, description="Study: pixel stride 2 (a quarter of the pixels, ample for 30k points).")
     voxel_fraction: float = Field(0.006, description="Study: voxel down-sample at 0.006 × bbox diagonal.")
     outlier_neighbors: int = Field(20, description="Study: statistical outliers over 20 neighbours.")
@@ -181,13 +188,13 @@ class CompletionParams(_Frozen):
 class PrintParams(_Frozen):
     """Printable-solid construction."""
 
-    voxel_resolution: int = Field(220, description="Study: pitch = longest bbox side / 220.")
+    voxel_resolution: int = _job_option("voxel_resolution")
     solid_grid_cells: int = Field(
         320, description="Solid route: height-grid cells along the longest side (0.375 mm at 120 mm, a 0.4 mm nozzle)."
     )
-    print_size_mm: float = Field(120.0, description="Longest side 120 mm fits common 200 mm beds with margin.")
-    base_thickness_mm: float = Field(3.0, description="3 mm base: stiff enough not to warp in PLA.")
-    vertical_exaggeration: float = Field(1.0, description="True relief by default; scientists compare shapes.")
+    print_size_mm: float = _job_option("print_size_mm")
+    base_thickness_mm: float = _job_option("base_thickness_mm")
+    vertical_exaggeration: float = _job_option("vertical_exaggeration")
     ground_iterations: int = Field(
         10, description="Reweighted plane-fit rounds for the ground frame: rocks and strays lose weight in < 10."
     )
@@ -402,7 +409,6 @@ class PipelineParams(_Frozen):
     synth: SynthParams = Field(default_factory=SynthParams)
     learned: LearnedParams = Field(default_factory=LearnedParams)
     rectify: RectifyParams = Field(default_factory=RectifyParams)
-    strict: bool = Field(False, description="Run slower invariant checks (tests turn it on).")
 
 
 DEFAULT_PARAMS = PipelineParams()

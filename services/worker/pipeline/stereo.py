@@ -19,6 +19,7 @@ NaN = invalid (as the study, d ≤ 0 is invalid).
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -26,7 +27,8 @@ import numpy as np
 import numpy.typing as npt
 
 from services.worker.pipeline.checks import check_same_shape, check_shape
-from services.worker.pipeline.params import StereoParams
+from services.worker.pipeline.learned.runtime import LearnedConfig
+from services.worker.pipeline.params import LearnedParams, StereoParams
 from shared.errors import InputShapeError, StageError
 from shared.schemas import Calibration, StereoMethod
 
@@ -97,6 +99,22 @@ def disparity_search_range(
     return int(min(n, cap))
 
 
+@dataclass(frozen=True)
+class StereoMatch:
+    """A disparity map and, for learned matchers, what the network run did.
+
+    Attributes
+    ----------
+    disparity : (H, W) float32
+        Pixels; NaN = invalid.
+    learned_info : dict or None
+        Device, iterations, seconds … of a learned matcher (None for classical ones).
+    """
+
+    disparity: Float32Array
+    learned_info: dict[str, Any] | None = None
+
+
 def compute_disparity(
     left: Float32Array,
     right: Float32Array,
@@ -107,8 +125,38 @@ def compute_disparity(
     max_disparity: int | None = None,
     depth_range_m: tuple[float, float] | None = None,
     iters: int | None = None,
+    learned: LearnedConfig | None = None,
+    learned_params: LearnedParams | None = None,
 ) -> Float32Array:
-    """Compute the left-view disparity of a rectified pair.
+    """Compute the left-view disparity of a rectified pair (:func:`match_pair`'s disparity)."""
+    return match_pair(
+        left,
+        right,
+        method,
+        params,
+        calib=calib,
+        max_disparity=max_disparity,
+        depth_range_m=depth_range_m,
+        iters=iters,
+        learned=learned,
+        learned_params=learned_params,
+    ).disparity
+
+
+def match_pair(
+    left: Float32Array,
+    right: Float32Array,
+    method: StereoMethod,
+    params: StereoParams,
+    *,
+    calib: Calibration | None = None,
+    max_disparity: int | None = None,
+    depth_range_m: tuple[float, float] | None = None,
+    iters: int | None = None,
+    learned: LearnedConfig | None = None,
+    learned_params: LearnedParams | None = None,
+) -> StereoMatch:
+    """Match a rectified pair: the left-view disparity and the learned matcher's run information.
 
     Parameters
     ----------
@@ -123,12 +171,17 @@ def compute_disparity(
         Bound the search range, see :func:`disparity_search_range`.
     iters : int, optional
         Refinement iterations of iterative learned matchers (RAFT-Stereo); None = the
-        configured default.
+        checkpoint's default.
+    learned : LearnedConfig, optional
+        Weights and device of the learned matchers (None: nothing configured).
+    learned_params : LearnedParams, optional
+        Tiling and post-processing knobs of the learned matchers (default ``DEFAULT_PARAMS``).
 
     Returns
     -------
-    (H, W) float32
-        Disparity, pixels; NaN = invalid.
+    StereoMatch
+        ``disparity`` (H, W) float32 in pixels, NaN = invalid; ``learned_info`` for learned
+        matchers.
     """
     check_shape(left, ("H", "W"), "left")
     check_same_shape(left, right, ("left", "right"))
@@ -145,16 +198,26 @@ def compute_disparity(
         n_disp = estimate_search_range(left, right, params, n_disp)
     if method not in CLASSICAL_METHODS:
         from services.worker.pipeline.learned import infer_learned
+        from services.worker.pipeline.params import DEFAULT_PARAMS
 
-        disp = np.asarray(infer_learned(left, right, method, max_disparity=n_disp if bounded else None, iters=iters))
+        run = infer_learned(
+            left,
+            right,
+            method,
+            learned or LearnedConfig(),
+            max_disparity=n_disp if bounded else None,
+            iters=iters,
+            params=learned_params or DEFAULT_PARAMS.learned,
+        )
+        disp = np.asarray(run.disparity)
         check_shape(disp, left.shape, "disparity")
-        return _invalid_to_nan(disp.astype(np.float32))
+        return StereoMatch(_invalid_to_nan(disp.astype(np.float32)), dict(run.info))
     l8, r8 = _to_uint8(left), _to_uint8(right)
     if method is StereoMethod.sgbm:
-        return _invalid_to_nan(_fixed_to_float(_study_matcher(params, n_disp).compute(l8, r8)))
+        return StereoMatch(_invalid_to_nan(_fixed_to_float(_study_matcher(params, n_disp).compute(l8, r8))))
     if method is StereoMethod.sgbm_wls:
-        return _sgbm_wls(l8, r8, params, n_disp)
-    return _sgbm_refined(l8, r8, params, n_disp)
+        return StereoMatch(_sgbm_wls(l8, r8, params, n_disp))
+    return StereoMatch(_sgbm_refined(l8, r8, params, n_disp))
 
 
 def estimate_search_range(left: Float32Array, right: Float32Array, params: StereoParams, cap: int) -> int:

@@ -7,7 +7,6 @@ from pathlib import Path
 import pytest
 import torch
 
-from services.worker.pipeline import learned
 from services.worker.pipeline.learned import weights
 from tests.pipeline.learned.helpers import random_checkpoint
 
@@ -24,7 +23,6 @@ def raft_checkpoints(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path
 
 
 @pytest.fixture(autouse=True)
-def _fresh_learned_state(monkeypatch: pytest.MonkeyPatch) -> None:
-    """No settings override or verified-hash memo leaks between tests."""
-    monkeypatch.setattr(learned, "_override", None)
+def _fresh_learned_state() -> None:
+    """No verified-hash memo leaks between tests."""
     weights._verified.clear()

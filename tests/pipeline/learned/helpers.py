@@ -1,4 +1,4 @@
-"""Shared helpers of the learned-matcher tests: official-layout checkpoints, stereo pairs, settings."""
+"""Shared helpers of the learned-matcher tests: official-layout checkpoints, stereo pairs, configurations."""
 
 from __future__ import annotations
 
@@ -11,7 +11,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from shared.config import Settings
+from services.worker.pipeline.learned.runtime import LearnedConfig
 
 #: Names, shapes and dtypes of every tensor in the official RAFT-Stereo checkpoints, derived from
 #: the upstream state_dict() of the DataParallel-wrapped model (princeton-vl/RAFT-Stereo@6068c1a).
@@ -47,9 +47,9 @@ def random_checkpoint(name: str, seed: int = 0) -> OrderedDict[str, torch.Tensor
     return state
 
 
-def settings_for(path: Path | str | None, tmp_path: Path, **extra: Any) -> Settings:
-    """Settings pointing RAFT at ``path``, downloads into ``tmp_path``, CPU device."""
-    return Settings(raft_weights=None if path is None else str(path), weights_dir=tmp_path, device="cpu", **extra)
+def config_for(path: Path | str | None, tmp_path: Path, **extra: Any) -> LearnedConfig:
+    """A learned-matcher configuration pointing RAFT at ``path``, downloads into ``tmp_path``, CPU device."""
+    return LearnedConfig(raft_weights=None if path is None else str(path), weights_dir=tmp_path, device="cpu", **extra)
 
 
 def shifted_pair(height: int, width: int, shift: int, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:

@@ -8,42 +8,45 @@ import numpy as np
 import pytest
 
 from services.worker.pipeline import learned
+from services.worker.pipeline.learned.runtime import LearnedConfig
 from shared.errors import InputError, MissingWeightsError
 from shared.schemas import StereoMethod
-from tests.pipeline.learned.helpers import shifted_pair
-
-
-@pytest.fixture()
-def no_env_weights(monkeypatch: pytest.MonkeyPatch) -> None:
-    monkeypatch.setattr(learned, "_override", learned.learned_settings().model_copy(update={"raft_weights": None}))
+from tests.pipeline.learned.helpers import config_for, shifted_pair
 
 
 @pytest.mark.parametrize("method", [StereoMethod.raft, StereoMethod.raft_realtime])
-def test_exception_raft_without_weights(method: StereoMethod, no_env_weights: None) -> None:
+def test_exception_raft_without_weights(method: StereoMethod) -> None:
     left, right = shifted_pair(32, 64, 2)
     with pytest.raises(MissingWeightsError) as err:
-        learned.infer_learned(left, right, method)
+        learned.infer_learned(left, right, method, LearnedConfig())
     assert err.value.code == "raft_weights_missing"
 
 
-def test_configure_learned_points_raft_at_a_checkpoint(raft_checkpoints: dict[str, Path]) -> None:
-    settings = learned.configure_learned(raft_weights=str(raft_checkpoints["realtime"]), raft_iters=2, device="cpu")
-    assert learned.learned_settings() is settings and settings.raft_iters == 2
+def test_config_points_raft_at_a_checkpoint_and_the_run_reports_back(
+    raft_checkpoints: dict[str, Path], tmp_path: Path
+) -> None:
+    config = config_for(raft_checkpoints["realtime"], tmp_path)
     left, right = shifted_pair(32, 64, 2)
-    disp = learned.infer_learned(left, right, StereoMethod.raft_realtime)
-    assert disp.shape == (32, 64) and disp.dtype == np.float32
-    assert learned.last_run_info()["iterations"] == 2
-    assert learned.infer_learned(left, right, StereoMethod.raft_realtime, iters=1) is not None
-    assert learned.last_run_info()["iterations"] == 1
+    run = learned.infer_learned(left, right, StereoMethod.raft_realtime, config, iters=2)
+    assert run.disparity.shape == (32, 64) and run.disparity.dtype == np.float32
+    assert run.info["iterations"] == 2 and run.info["device"] == "cpu"
+    assert learned.infer_learned(left, right, StereoMethod.raft_realtime, config, iters=1).info["iterations"] == 1
 
 
-def test_configure_learned_validates() -> None:
+def test_config_is_validated() -> None:
     with pytest.raises(ValueError):
-        learned.configure_learned(raft_iters=0)
+        LearnedConfig(raft_iters=2)  # type: ignore[call-arg]  # iterations are a job option, not configuration
+
+
+def test_package_reads_no_process_state() -> None:
+    import inspect
+
+    source = "".join(inspect.getsource(m) for m in (learned, learned.runtime))
+    assert "get_settings" not in source and "threading.local" not in source and "global " not in source
 
 
 def test_exception_classical_method() -> None:
     left, right = shifted_pair(8, 16, 1)
     with pytest.raises(InputError, match="not a learned"):
-        learned.infer_learned(left, right, StereoMethod.sgbm)
+        learned.infer_learned(left, right, StereoMethod.sgbm, LearnedConfig())
     assert StereoMethod.sgbm not in learned.LEARNED_METHODS and StereoMethod.mccnn in learned.LEARNED_METHODS

@@ -3,7 +3,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from services.worker.pipeline.learned import last_run_info, mccnn
+from services.worker.pipeline.learned import mccnn
+from services.worker.pipeline.learned.runtime import LearnedConfig
 from services.worker.pipeline.params import LearnedParams
 from shared.errors import InputError
 from tests.pipeline.learned.helpers import motorcycle, shifted_pair
@@ -11,10 +12,12 @@ from tests.pipeline.learned.helpers import motorcycle, shifted_pair
 pytest.importorskip("mc_cnn", reason="mccnn package absent: run scripts/setup_extras.sh")
 pytest.importorskip("c_libsgm", reason="libsgm package absent: run scripts/setup_extras.sh")
 
+CPU = LearnedConfig(device="cpu")
+
 
 def test_feature_constant_shift_recovered() -> None:
     left, right = shifted_pair(60, 120, 7)
-    disp = mccnn.infer_disparity(left, right, max_disparity=20)
+    disp = mccnn.infer_disparity(left, right, config=CPU, max_disparity=20).disparity
     inner = disp[8:-8, 30:-8]
     assert np.isfinite(inner).mean() > 0.95
     assert np.nanmax(np.abs(inner - 7)) < 0.5
@@ -22,7 +25,8 @@ def test_feature_constant_shift_recovered() -> None:
 
 def test_feature_motorcycle_sensible_disparity() -> None:
     left, right, gt = motorcycle(0.35)
-    disp = mccnn.infer_disparity(left, right, max_disparity=25)
+    run = mccnn.infer_disparity(left, right, config=CPU, max_disparity=25)
+    disp, info = run.disparity, run.info
     assert disp.shape == left.shape and disp.dtype == np.float32
     known = np.isfinite(gt)
     valid = known & np.isfinite(disp)
@@ -30,7 +34,6 @@ def test_feature_motorcycle_sensible_disparity() -> None:
     assert valid.sum() / known.sum() > 0.8
     err = np.abs(disp - gt)[valid]
     assert err.mean() < 2.0 and np.mean(err > 4) < 0.15
-    info = last_run_info()
     assert info["method"] == "mccnn" and info["max_disparity"] == 25
 
 
@@ -76,4 +79,4 @@ def test_penalties_drop_at_edges_and_on_vertical_paths() -> None:
 def test_exception_too_narrow_range() -> None:
     left, right = shifted_pair(20, 30, 1)
     with pytest.raises(InputError, match="disparity candidates"):
-        mccnn.infer_disparity(left, right, max_disparity=1)
+        mccnn.infer_disparity(left, right, config=CPU, max_disparity=1)

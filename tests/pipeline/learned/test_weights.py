@@ -11,7 +11,7 @@ import torch
 
 from services.worker.pipeline.learned import weights
 from shared.errors import ExtrasMissingError, InvalidWeightsError, MissingWeightsError
-from tests.pipeline.learned.helpers import settings_for
+from tests.pipeline.learned.helpers import config_for
 
 
 @pytest.fixture()
@@ -47,14 +47,14 @@ def http_root(tmp_path: Path) -> Iterator[tuple[str, list[str]]]:
 
 
 def test_path_and_file_url(small_checkpoint: Path, tmp_path: Path) -> None:
-    assert weights.resolve_raft_weights(settings_for(small_checkpoint, tmp_path)) == small_checkpoint
-    assert weights.resolve_raft_weights(settings_for(small_checkpoint.as_uri(), tmp_path)) == small_checkpoint
+    assert weights.resolve_raft_weights(config_for(small_checkpoint, tmp_path)) == small_checkpoint
+    assert weights.resolve_raft_weights(config_for(small_checkpoint.as_uri(), tmp_path)) == small_checkpoint
 
 
 def test_http_url_is_fetched_once(small_checkpoint: Path, tmp_path: Path, http_root: tuple[str, list[str]]) -> None:
     base, log = http_root
     sha = hashlib.sha256(small_checkpoint.read_bytes()).hexdigest()
-    settings = settings_for(f"{base}/tiny.pth", tmp_path / "cache", raft_weights_sha256=sha)
+    settings = config_for(f"{base}/tiny.pth", tmp_path / "cache", raft_weights_sha256=sha)
     first = weights.resolve_raft_weights(settings)
     second = weights.resolve_raft_weights(settings)
     assert first == second == tmp_path / "cache" / "raft" / "tiny.pth"
@@ -65,21 +65,21 @@ def test_http_url_is_fetched_once(small_checkpoint: Path, tmp_path: Path, http_r
 def test_exception_unreachable_url(tmp_path: Path, http_root: tuple[str, list[str]]) -> None:
     base, _ = http_root
     with pytest.raises(MissingWeightsError, match="could not fetch"):
-        weights.resolve_raft_weights(settings_for(f"{base}/absent.pth", tmp_path))
+        weights.resolve_raft_weights(config_for(f"{base}/absent.pth", tmp_path))
     assert not list((tmp_path / "raft").glob("*"))  # no partial file left behind
 
 
 def test_exception_nothing_configured_or_absent(tmp_path: Path) -> None:
     with pytest.raises(MissingWeightsError) as err:
-        weights.resolve_raft_weights(settings_for(None, tmp_path))
+        weights.resolve_raft_weights(config_for(None, tmp_path))
     assert err.value.code == "raft_weights_missing" and "MARSPRINT_RAFT_WEIGHTS" in err.value.detail
     with pytest.raises(MissingWeightsError, match="does not exist"):
-        weights.resolve_raft_weights(settings_for(tmp_path / "nope.pth", tmp_path))
+        weights.resolve_raft_weights(config_for(tmp_path / "nope.pth", tmp_path))
 
 
 def test_exception_sha256_mismatch(small_checkpoint: Path, tmp_path: Path) -> None:
     with pytest.raises(InvalidWeightsError) as err:
-        weights.resolve_raft_weights(settings_for(small_checkpoint, tmp_path, raft_weights_sha256="0" * 64))
+        weights.resolve_raft_weights(config_for(small_checkpoint, tmp_path, raft_weights_sha256="0" * 64))
     assert err.value.fields["actual_sha256"] == hashlib.sha256(small_checkpoint.read_bytes()).hexdigest()
 
 
@@ -107,7 +107,7 @@ def test_cached_model_builds_once() -> None:
 
 def test_psmnet_weights_missing_names_the_setup_script(tmp_path: Path) -> None:
     with pytest.raises(ExtrasMissingError, match="setup_extras.sh") as err:
-        weights.psmnet_weights_path(settings_for(None, tmp_path))
+        weights.psmnet_weights_path(config_for(None, tmp_path))
     assert isinstance(err.value, MissingWeightsError) and err.value.code == "extras_missing"
 
 
@@ -116,4 +116,4 @@ def test_psmnet_weights_checked(tmp_path: Path) -> None:
     fake.parent.mkdir()
     fake.write_bytes(b"tampered")
     with pytest.raises(InvalidWeightsError):
-        weights.psmnet_weights_path(settings_for(None, tmp_path))
+        weights.psmnet_weights_path(config_for(None, tmp_path))

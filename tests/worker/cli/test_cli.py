@@ -51,7 +51,7 @@ def test_reconstruct_writes_watertight_print(scene_dir: Path, tmp_path: Path) ->
         "reconstruct",
         "--left", str(scene_dir / "left.png"),
         "--right", str(scene_dir / "right.png"),
-        "--calib", str(scene_dir / "calib.json"),
+        "--calibration", str(scene_dir / "calib.json"),
         "-o", str(out),
     )
     assert res.returncode == 0, res.stderr
@@ -105,7 +105,7 @@ def test_unequal_sizes_is_a_clear_error(tmp_path: Path) -> None:
     rng = np.random.default_rng(0)
     lp, rp = _write_pair(tmp_path, rng.integers(0, 255, (120, 160), np.uint8),
                          rng.integers(0, 255, (100, 160), np.uint8))
-    res = marsprint("reconstruct", "--left", str(lp), "--right", str(rp), "--calib", str(_calib(tmp_path)),
+    res = marsprint("reconstruct", "--left", str(lp), "--right", str(rp), "--calibration", str(_calib(tmp_path)),
                     "-o", str(tmp_path / "o"))
     _expect_clean_error(res, "image_size_mismatch")
 
@@ -115,7 +115,7 @@ def test_corrupt_file_is_a_clear_error(tmp_path: Path) -> None:
     lp, rp = _write_pair(tmp_path, rng.integers(0, 255, (120, 160), np.uint8),
                          rng.integers(0, 255, (120, 160), np.uint8))
     lp.write_bytes(lp.read_bytes()[:60])
-    res = marsprint("reconstruct", "--left", str(lp), "--right", str(rp), "--calib", str(_calib(tmp_path)),
+    res = marsprint("reconstruct", "--left", str(lp), "--right", str(rp), "--calibration", str(_calib(tmp_path)),
                     "-o", str(tmp_path / "o"))
     _expect_clean_error(res, "invalid_image")
     assert "left" in res.stderr
@@ -124,7 +124,7 @@ def test_corrupt_file_is_a_clear_error(tmp_path: Path) -> None:
 def test_zero_texture_pair_is_a_clear_error(tmp_path: Path) -> None:
     flat = np.full((120, 160), 128, np.uint8)
     lp, rp = _write_pair(tmp_path, flat, flat)
-    res = marsprint("reconstruct", "--left", str(lp), "--right", str(rp), "--calib", str(_calib(tmp_path)),
+    res = marsprint("reconstruct", "--left", str(lp), "--right", str(rp), "--calibration", str(_calib(tmp_path)),
                     "-o", str(tmp_path / "o"))
     _expect_clean_error(res, "no_texture")
 
@@ -140,7 +140,7 @@ def test_bad_calibration_names_the_key(tmp_path: Path, override: dict[str, objec
     calib = _calib(tmp_path, **override)
     if word == "cy":  # json.dumps writes NaN, which is what a careless client sends
         assert "NaN" in calib.read_text()
-    res = marsprint("reconstruct", "--left", str(lp), "--right", str(rp), "--calib", str(calib),
+    res = marsprint("reconstruct", "--left", str(lp), "--right", str(rp), "--calibration", str(calib),
                     "-o", str(tmp_path / "o"))
     _expect_clean_error(res, "invalid_calibration")
     assert word in res.stderr
@@ -149,7 +149,7 @@ def test_bad_calibration_names_the_key(tmp_path: Path, override: dict[str, objec
 def test_complete_all_nan_depth_is_a_clear_error(tmp_path: Path) -> None:
     depth = np.full((120, 160), np.nan, np.float32)
     np.save(tmp_path / "d.npy", depth)
-    res = marsprint("complete", "--depth", str(tmp_path / "d.npy"), "--calib", str(_calib(tmp_path)),
+    res = marsprint("complete", "--depth", str(tmp_path / "d.npy"), "--calibration", str(_calib(tmp_path)),
                     "--completion", "default", "-o", str(tmp_path / "o"))
     _expect_clean_error(res, "no_valid_depth")
 
@@ -162,7 +162,7 @@ def test_complete_every_method_on_depth_with_holes(scene_dir: Path, tmp_path: Pa
     depth[h // 3 : h // 2, w // 3 : w // 2] = np.nan  # a hole to complete
     np.save(tmp_path / "d.npy", depth)
     out = tmp_path / "o"
-    res = marsprint("complete", "--depth", str(tmp_path / "d.npy"), "--calib", str(scene_dir / "calib.json"),
+    res = marsprint("complete", "--depth", str(tmp_path / "d.npy"), "--calibration", str(scene_dir / "calib.json"),
                     "--completion", method, "-o", str(out))
     assert res.returncode == 0, res.stderr
     mesh = trimesh.load(out / "completed.ply")
@@ -175,7 +175,7 @@ def test_raft_without_weights_is_a_clear_error(scene_dir: Path, tmp_path: Path) 
     res = subprocess.run(
         [sys.executable, "-m", "services.worker.cli.main", "reconstruct",
          "--left", str(scene_dir / "left.png"), "--right", str(scene_dir / "right.png"),
-         "--calib", str(scene_dir / "calib.json"), "--stereo", "raft", "-o", str(tmp_path / "o")],
+         "--calibration", str(scene_dir / "calib.json"), "--stereo", "raft", "-o", str(tmp_path / "o")],
         capture_output=True, text=True, cwd=ROOT, timeout=300,
         env={k: v for k, v in __import__("os").environ.items() if k != "MARSPRINT_RAFT_WEIGHTS"},
     )
@@ -196,7 +196,7 @@ def test_raft_realtime_with_a_checkpoint_reports_iterations_and_time(tmp_path: P
     out = tmp_path / "out"
     res = marsprint(
         "reconstruct", "--left", str(scene / "left.png"), "--right", str(scene / "right.png"),
-        "--calib", str(scene / "calib.json"), "--stereo", "raft-realtime", "--raft-weights", str(weights),
+        "--calibration", str(scene / "calib.json"), "--stereo", "raft-realtime", "--raft-weights", str(weights),
         "--raft-iters", "3", "--formats", "stl", "-o", str(out),
     )
     # Random (seeded) weights give a meaningless but deterministic disparity; the job must still

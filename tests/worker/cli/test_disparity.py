@@ -50,7 +50,7 @@ def test_disparity_command_writes_its_files(
             str(left),
             "--right",
             str(right),
-            "--calib",
+            "--calibration",
             str(calib),
             "--gt",
             str(gt_path),

@@ -25,6 +25,7 @@ from services.api.app.errors import (
 from services.api.app.uploads import read_rover_request, read_upload
 from shared.errors import StorageError
 from shared.jobs import JOB_PATH, JobRecord, JobStore, queue_for
+from shared.report import MetricsReport
 from shared.schemas import (
     ARTIFACT_MEDIA_TYPES,
     JobError,
@@ -266,20 +267,9 @@ def read_artifact(job: JobDep, name: str, store: StoreDep) -> Response:
 @router.get(
     "/{job_id}/metrics",
     summary="Get the metrics report",
-    response_model=dict[str, Any],
+    response_model=MetricsReport,
     responses={
-        200: {
-            "description": "The metrics report (same document as the `metrics.json` artifact).",
-            "content": {
-                "application/json": {
-                    "example": {
-                        "schema_version": 1,
-                        "stereo": {"method": "sgbm-refined"},
-                        "printable": {"watertight": True},
-                    }
-                }
-            },
-        },
+        200: {"description": "The metrics report (same document as the `metrics.json` artifact)."},
         404: error_response("Unknown job."),
         409: error_response("The job has not succeeded."),
     },

@@ -1,11 +1,10 @@
-"""Helpers shared by the learned matchers: input checks, padding, output validity, run info."""
+"""Helpers shared by the learned matchers: input checks, padding, output validity, timing."""
 
 from __future__ import annotations
 
-import threading
 import time
 from collections.abc import Callable
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
 
 import numpy as np
 import numpy.typing as npt
@@ -18,8 +17,6 @@ if TYPE_CHECKING:
     import torch
 
 Float32Array = npt.NDArray[np.float32]
-
-_local = threading.local()
 
 
 def check_pair(left: np.ndarray, right: np.ndarray) -> tuple[Float32Array, Float32Array]:
@@ -137,15 +134,3 @@ def run_network_on_pair(
         torch.cuda.synchronize(device)
     return disparity, bands, time.perf_counter() - start
 
-
-def record_run(info: dict[str, Any]) -> None:
-    """Remember what the last learned-stereo call in this thread did (see :func:`last_run_info`)."""
-    _local.info = dict(info)
-
-
-def last_run_info() -> dict[str, Any]:
-    """Return what the last learned-stereo call of this thread did (method, device, seconds, …).
-
-    Empty when no learned matcher ran yet.  The pipeline copies it into ``metrics.json``.
-    """
-    return dict(getattr(_local, "info", {}))

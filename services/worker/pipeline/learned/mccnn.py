@@ -21,11 +21,11 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
-from services.worker.pipeline.learned.common import Float32Array, check_pair, finalize_disparity, record_run
+from services.worker.pipeline.learned.common import Float32Array, check_pair, finalize_disparity
 from services.worker.pipeline.learned.device import select_device
+from services.worker.pipeline.learned.runtime import LearnedConfig, LearnedRun
 from services.worker.pipeline.learned.weights import cached_model, load_strict, read_state_dict
 from services.worker.pipeline.params import DEFAULT_PARAMS, LearnedParams
-from shared.config import Settings, get_settings
 from shared.errors import ExtrasMissingError, InputError
 
 #: SGM paths as (row step, column step); libsgm takes exactly these 8.  Indices 1 and 5 are vertical.
@@ -251,10 +251,10 @@ def infer_disparity(
     left: np.ndarray,
     right: np.ndarray,
     *,
+    config: LearnedConfig,
     max_disparity: float | None = None,
-    settings: Settings | None = None,
     params: LearnedParams = DEFAULT_PARAMS.learned,
-) -> Float32Array:
+) -> LearnedRun:
     """Left-view disparity of a rectified grey pair with MC-CNN-fast costs and SGM.
 
     Parameters
@@ -263,15 +263,16 @@ def infer_disparity(
         Rectified grey images, levels in [0, 1].
     max_disparity : float, optional
         Largest disparity searched, px (default ``params.mccnn_max_disparity``).
-    settings : Settings, optional
-        Device override for the feature network; default the process settings.
+    config : LearnedConfig
+        Device of the feature network (the weights come with the package).
     params : LearnedParams
         Penalties, checks and filters.
 
     Returns
     -------
-    (H, W) float32
-        Disparity in pixels, NaN where rejected (left-right check, speckles, ≤ 0, out of range).
+    LearnedRun
+        ``disparity`` (H, W) float32 in pixels, NaN where rejected (left-right check, speckles,
+        ≤ 0, out of range); ``info``: method, device, max_disparity, seconds, weights.
 
     Raises
     ------
@@ -279,14 +280,13 @@ def infer_disparity(
         ``mccnn`` or ``libsgm`` is not installed.
     """
     left32, right32 = check_pair(left, right)
-    settings = settings or get_settings()
     _, kernel, sgm = _extras()
     width = left32.shape[1]
     limit = params.mccnn_max_disparity if max_disparity is None else max_disparity
     ndisp = min(int(np.ceil(limit)) + 1, width)
     if ndisp < 3:
         raise InputError(f"mccnn needs at least 3 disparity candidates, got {ndisp}", ndisp=ndisp, width=width)
-    device = select_device(settings)
+    device = select_device(config.device)
     start = time.perf_counter()
     network = load_mccnn_fast(str(device))
     feat_l = features(normalise(left32), network, device)
@@ -300,13 +300,11 @@ def infer_disparity(
     disp_r = winner_subpixel(cost_r)
     disp = np.where(left_right_check(disp_l, disp_r, params.mccnn_lr_tolerance), disp_l, np.nan)
     disp = clean(disp.astype(np.float32), params)
-    record_run(
-        {
-            "method": "mccnn",
-            "device": str(device),
-            "max_disparity": ndisp - 1,
-            "seconds": round(time.perf_counter() - start, 3),
-            "weights": "mc_cnn fast middlebury",
-        }
-    )
-    return finalize_disparity(disp, max_disparity)
+    info = {
+        "method": "mccnn",
+        "device": str(device),
+        "max_disparity": ndisp - 1,
+        "seconds": round(time.perf_counter() - start, 3),
+        "weights": "mc_cnn fast middlebury",
+    }
+    return LearnedRun(finalize_disparity(disp, max_disparity), info)

@@ -3,10 +3,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from services.worker.pipeline.learned import last_run_info
 from services.worker.pipeline.learned.psmnet.infer import infer_disparity, load_psmnet, search_depth
 from services.worker.pipeline.learned.weights import psmnet_weights_path
 from services.worker.pipeline.params import LearnedParams
+from services.worker.prepare import learned_config
 from shared.config import get_settings
 from shared.errors import MissingWeightsError
 from tests.pipeline.learned.helpers import motorcycle
@@ -14,7 +14,7 @@ from tests.pipeline.learned.helpers import motorcycle
 
 def _weights_or_skip() -> None:
     try:
-        psmnet_weights_path(get_settings())
+        psmnet_weights_path(learned_config(get_settings()))
     except MissingWeightsError as exc:
         pytest.skip(f"PSMNet KITTI weights absent (scripts/setup_extras.sh extracts them): {exc.detail}")
 
@@ -28,14 +28,15 @@ def test_search_depth_is_trained_depth_or_deeper() -> None:
 
 def test_real_checkpoint_loads_strict() -> None:
     _weights_or_skip()
-    model = load_psmnet(psmnet_weights_path(get_settings()), "cpu")  # load_strict inside
-    assert model is load_psmnet(psmnet_weights_path(get_settings()), "cpu")  # loaded once per process
+    model = load_psmnet(psmnet_weights_path(learned_config(get_settings())), "cpu")  # load_strict inside
+    assert model is load_psmnet(psmnet_weights_path(learned_config(get_settings())), "cpu")  # loaded once per process
 
 
 def test_feature_motorcycle_sensible_disparity() -> None:
     _weights_or_skip()
     left, right, gt = motorcycle(0.35)
-    disp = infer_disparity(left, right)
+    run = infer_disparity(left, right, config=learned_config(get_settings()))
+    disp, info = run.disparity, run.info
     assert disp.shape == left.shape and disp.dtype == np.float32
     known = np.isfinite(gt)
     assert np.isfinite(disp[known]).mean() > 0.95
@@ -44,5 +45,4 @@ def test_feature_motorcycle_sensible_disparity() -> None:
     assert err.mean() < 3.0
     assert np.mean(err > 4) < 0.2
     assert np.corrcoef(disp[known & np.isfinite(disp)], gt[known & np.isfinite(disp)])[0, 1] > 0.8
-    info = last_run_info()
     assert info["method"] == "psmnet" and info["max_disparity"] == 192 and info["bands"] == 1

@@ -8,16 +8,14 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from services.worker.pipeline.learned.common import (
-    Float32Array,
     check_pair,
     finalize_disparity,
-    record_run,
     run_network_on_pair,
 )
 from services.worker.pipeline.learned.device import select_device
+from services.worker.pipeline.learned.runtime import LearnedConfig, LearnedRun
 from services.worker.pipeline.learned.weights import cached_model, load_strict, psmnet_weights_path, read_state_dict
 from services.worker.pipeline.params import DEFAULT_PARAMS, LearnedParams
-from shared.config import Settings, get_settings
 
 if TYPE_CHECKING:
     from services.worker.pipeline.learned.psmnet.model import PSMNet
@@ -57,10 +55,10 @@ def infer_disparity(
     left: np.ndarray,
     right: np.ndarray,
     *,
+    config: LearnedConfig,
     max_disparity: float | None = None,
-    settings: Settings | None = None,
     params: LearnedParams = DEFAULT_PARAMS.learned,
-) -> Float32Array:
+) -> LearnedRun:
     """Left-view disparity of a rectified grey pair with PSMNet.
 
     Grey levels are stacked to RGB and ImageNet-normalised; each frame (or row band, see
@@ -74,15 +72,16 @@ def infer_disparity(
     max_disparity : float, optional
         Largest plausible disparity, px: deepens the cost volume beyond 192 when larger, and
         disparities above it are set invalid.
-    settings : Settings, optional
-        ``weights_dir`` and the device override; default the process settings.
+    config : LearnedConfig
+        ``weights_dir`` and the device.
     params : LearnedParams
         Search depth and tiling knobs.
 
     Returns
     -------
-    (H, W) float32
-        Disparity in pixels, NaN where ≤ 0 or above ``max_disparity``.
+    LearnedRun
+        ``disparity`` (H, W) float32 in pixels, NaN where ≤ 0 or above ``max_disparity``;
+        ``info``: method, device, max_disparity, seconds, bands, weights.
 
     Raises
     ------
@@ -92,9 +91,8 @@ def infer_disparity(
     import torch
 
     left32, right32 = check_pair(left, right)
-    settings = settings or get_settings()
-    path = psmnet_weights_path(settings)
-    device = select_device(settings)
+    path = psmnet_weights_path(config)
+    device = select_device(config.device)
     model = load_psmnet(path, str(device))
     depth = search_depth(max_disparity, params)
     mean = torch.from_numpy(_MEAN).view(1, 3, 1, 1).to(device)
@@ -115,14 +113,12 @@ def infer_disparity(
         max_pixels=params.psmnet_tile_max_pixels,
         overlap=params.tile_overlap_rows,
     )
-    record_run(
-        {
+    info = {
             "method": "psmnet",
             "device": str(device),
             "max_disparity": depth,
             "seconds": round(seconds, 3),
             "bands": bands,
             "weights": path.name,
-        }
-    )
-    return finalize_disparity(disparity, max_disparity)
+    }
+    return LearnedRun(finalize_disparity(disparity, max_disparity), info)

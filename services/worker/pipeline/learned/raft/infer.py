@@ -8,17 +8,15 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from services.worker.pipeline.learned.common import (
-    Float32Array,
     check_pair,
     finalize_disparity,
-    record_run,
     run_network_on_pair,
 )
 from services.worker.pipeline.learned.device import select_device
 from services.worker.pipeline.learned.raft.config import RaftStereoConfig
+from services.worker.pipeline.learned.runtime import LearnedConfig, LearnedRun
 from services.worker.pipeline.learned.weights import cached_model, load_strict, read_state_dict, resolve_raft_weights
 from services.worker.pipeline.params import DEFAULT_PARAMS, LearnedParams
-from shared.config import Settings, get_settings
 from shared.errors import InputError
 
 if TYPE_CHECKING:
@@ -50,11 +48,11 @@ def infer_disparity(
     right: np.ndarray,
     cfg: RaftStereoConfig,
     *,
+    config: LearnedConfig,
     iters: int | None = None,
     max_disparity: float | None = None,
-    settings: Settings | None = None,
     params: LearnedParams = DEFAULT_PARAMS.learned,
-) -> Float32Array:
+) -> LearnedRun:
     """Left-view disparity of a rectified grey pair with RAFT-Stereo.
 
     Grey levels are stacked to RGB and scaled to [-1, 1]; each frame (or row band of a large
@@ -68,19 +66,20 @@ def infer_disparity(
         Rectified grey images, levels in [0, 1].
     cfg : RaftStereoConfig
         Architecture of the configured checkpoint (``MIDDLEBURY`` or ``REALTIME``).
+    config : LearnedConfig
+        Weights source and device.
     iters : int, optional
-        GRU iterations; default ``settings.raft_iters``, else ``cfg.valid_iters``.
+        GRU iterations (the job's ``raft_iters``); default ``cfg.valid_iters``.
     max_disparity : float, optional
         Disparities above it (px) are set invalid: nearer than the job's depth range allows.
-    settings : Settings, optional
-        Weights source, device override; default the process settings.
     params : LearnedParams
         Tiling knobs.
 
     Returns
     -------
-    (H, W) float32
-        Disparity in pixels, NaN where ≤ 0 (no depth) or above ``max_disparity``.
+    LearnedRun
+        ``disparity`` (H, W) float32 in pixels, NaN where ≤ 0 (no depth) or above
+        ``max_disparity``; ``info``: method, device, iterations, seconds, bands, weights.
 
     Raises
     ------
@@ -92,12 +91,11 @@ def infer_disparity(
     import torch
 
     left32, right32 = check_pair(left, right)
-    settings = settings or get_settings()
-    n_iters = iters or settings.raft_iters or cfg.valid_iters
+    n_iters = iters or cfg.valid_iters
     if n_iters < 1:
         raise InputError(f"RAFT-Stereo needs at least one iteration, got {n_iters}", iters=n_iters)
-    path = resolve_raft_weights(settings)
-    device = select_device(settings)
+    path = resolve_raft_weights(config)
+    device = select_device(config.device)
     model = load_raft(cfg, path, str(device))
     autocast = device.type == "cuda" and cfg.mixed_precision
 
@@ -115,8 +113,7 @@ def infer_disparity(
         max_pixels=params.raft_tile_max_pixels,
         overlap=params.tile_overlap_rows,
     )
-    record_run(
-        {
+    info = {
             "method": cfg.name,
             "device": str(device),
             "iterations": int(n_iters),
@@ -124,6 +121,5 @@ def infer_disparity(
             "bands": bands,
             "mixed_precision": autocast,
             "weights": path.name,
-        }
-    )
-    return finalize_disparity(disparity, max_disparity)
+    }
+    return LearnedRun(finalize_disparity(disparity, max_disparity), info)

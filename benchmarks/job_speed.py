@@ -1,0 +1,146 @@
+"""One default job's cost: warm in-process time per stage, the CLI as a whole process, peak memory.
+
+    python -m benchmarks.job_speed [--repeats 5] [--cold 3] [--out JSON]
+
+1. **Warm job**: the default 640 × 480 job on the synthetic demo scene (seed 0), run
+   ``--repeats`` times in one process after one untimed warm-up (a worker serves many jobs per
+   process); median and worst total, median per stage, peak RSS.
+2. **Whole process**: ``marsprint reconstruct`` of the same scene written to disk, as a fresh
+   interpreter each time (imports, file loading and every artifact included); median wall time,
+   the child's peak RSS, and whether torch or Open3D were imported (``-X importtime``).
+
+Figures are medians over the repeats, so one noisy run on a shared machine moves them little.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import resource
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+HEAVY_MODULES = ("torch", "open3d")
+
+
+def warm_job(repeats: int, tmp: Path) -> dict[str, Any]:
+    """Median/worst total and median stage seconds of the default job in a warm process."""
+    from services.worker.pipeline import synth
+
+    scene = synth.make_scene(0)
+    run_once = _job_runner(scene)
+    run_once(tmp / "warm-up")
+    totals: list[float] = []
+    stages: dict[str, list[float]] = {}
+    peak = 0.0
+    for k in range(repeats):
+        report = run_once(tmp / f"warm-{k}")
+        res = report["resources"]
+        totals.append(float(res["total_seconds"]))
+        peak = max(peak, float(res["peak_rss_mb"]))
+        for name, entry in res["stages"].items():
+            stages.setdefault(name, []).append(float(entry["seconds"]))
+    return {
+        "size": [scene.calib.width, scene.calib.height],
+        "repeats": repeats,
+        "median_seconds": round(statistics.median(totals), 3),
+        "worst_seconds": round(max(totals), 3),
+        "stages_median_seconds": {k: round(statistics.median(v), 4) for k, v in stages.items()},
+        "peak_rss_mb": peak,
+    }
+
+
+def _job_runner(scene: Any) -> Any:
+    # The pipeline's entry point, whichever revision of it this checkout has.
+    from services.worker.pipeline import run
+    from shared.schemas import JobOptions
+
+    if hasattr(run, "RunInput"):
+        from services.worker.pipeline.run import RunContext, RunInput
+
+        def once(out: Path) -> dict[str, Any]:
+            pair = RunInput(left=scene.left, right=scene.right, calibration=scene.calib, up=scene.up)
+            report = run.reconstruct(pair, RunContext(options=JobOptions(), out_dir=out))
+            return report.model_dump(mode="json")
+
+        return once
+
+    def legacy(out: Path) -> dict[str, Any]:
+        report: dict[str, Any] = run.reconstruct(scene.left, scene.right, scene.calib, JobOptions(), out, up=scene.up)
+        return report
+
+    return legacy
+
+
+def whole_process(repeats: int, tmp: Path) -> dict[str, Any]:
+    """Median wall time and peak RSS of ``marsprint reconstruct`` on the demo scene, fresh processes."""
+    from services.worker.pipeline import synth
+
+    scene_dir = tmp / "scene"
+    synth.write_scene(synth.make_scene(0), scene_dir)
+    cmd = [
+        sys.executable,
+        "-m",
+        "services.worker.cli.main",
+        "reconstruct",
+        "--left",
+        str(scene_dir / "left.png"),
+        "--right",
+        str(scene_dir / "right.png"),
+        "--calibration" if _has_flag("--calibration") else "--calib",
+        str(scene_dir / "calib.json"),
+    ]
+    env = dict(os.environ)
+    walls: list[float] = []
+    for k in range(repeats):
+        start = time.perf_counter()
+        subprocess.run([*cmd, "-o", str(tmp / f"cli-{k}")], check=True, env=env, capture_output=True)
+        walls.append(time.perf_counter() - start)
+    child_peak_mb = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024
+    trace = subprocess.run(
+        [sys.executable, "-X", "importtime", *cmd[1:], "-o", str(tmp / "cli-trace")],
+        check=True,
+        env=env,
+        capture_output=True,
+        text=True,
+    ).stderr
+    imported = {line.rsplit("|", 1)[-1].strip() for line in trace.splitlines() if line.startswith("import time:")}
+    return {
+        "repeats": repeats,
+        "median_seconds": round(statistics.median(walls), 3),
+        "worst_seconds": round(max(walls), 3),
+        "peak_rss_mb": round(child_peak_mb, 1),
+        "heavy_imports": sorted(m for m in HEAVY_MODULES if m in imported),
+    }
+
+
+def _has_flag(flag: str) -> bool:
+    from services.worker.cli.main import build_parser
+
+    sub = build_parser()._subparsers._group_actions[0].choices["reconstruct"]  # type: ignore[union-attr]
+    return any(flag in action.option_strings for action in sub._actions)
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--repeats", type=int, default=5, help="timed warm jobs")
+    parser.add_argument("--cold", type=int, default=3, help="timed whole-process runs")
+    parser.add_argument("--out", type=Path, default=None, help="write the figures as JSON here")
+    args = parser.parse_args(argv)
+    with tempfile.TemporaryDirectory(prefix="marsprint-jobspeed-") as name:
+        tmp = Path(name)
+        result = {"warm_job": warm_job(args.repeats, tmp), "whole_process": whole_process(args.cold, tmp)}
+    print(json.dumps(result, indent=2))
+    if args.out is not None:
+        args.out.write_text(json.dumps(result, indent=2) + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
