@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import re
 import zipfile
 from pathlib import Path
 from typing import Any
@@ -127,3 +128,23 @@ def test_3mf_is_deterministic(tmp_path, solid):
     write_3mf(tmp_path / "a.3mf", solid, metadata={"Title": "t"})
     write_3mf(tmp_path / "b.3mf", solid, metadata={"Title": "t"})
     assert (tmp_path / "a.3mf").read_bytes() == (tmp_path / "b.3mf").read_bytes()
+
+
+@pytest.mark.parametrize("seed", range(5))
+def test_text_table_formats_as_printf_would(seed: int) -> None:
+    from services.worker.pipeline.export import _text_table
+
+    rng = np.random.default_rng(seed)
+    scale = 10.0 ** rng.integers(-3, 5)
+    v = (rng.random((2000, 3)) - 0.3) * scale
+    ints = rng.integers(0, 10 ** rng.integers(1, 9), (2000, 2))
+    got = _text_table(
+        ["v ", " ", " ", " i=", ",", "\n"],
+        [(v[:, 0], 5), (v[:, 1], 4), (v[:, 2], 1), (ints[:, 0], 0), (ints[:, 1], 0)],
+    ).decode("ascii")
+    rows = [(*v[k], *ints[k]) for k in range(len(v))]
+    # printf writes "-0.0" for tiny negatives; the table writes an unsigned zero.
+    printf = "".join("v %.5f %.4f %.1f i=%d,%d\n" % r for r in rows)  # noqa: UP031 (printf is the reference)
+    want = re.sub(r"-(0\.0+)(?=[ \n])", r"\1", printf)
+    assert got == want
+    assert _text_table(["x"], []) == b""

@@ -104,3 +104,20 @@ def test_feature_raw_frames_default_to_the_rover_depth_range() -> None:
 
     assert JobOptions().for_raw_frames().depth_max_m == RAW_FRAMES_DEPTH_MAX_M
     assert JobOptions(depth_max_m=8.0).for_raw_frames().depth_max_m == 8.0
+
+
+def test_feature_raw_frames_are_rectified_then_reconstructed(tmp_path: Path) -> None:
+    from tests.pipeline.test_rectify import cahvor, render, rotation
+
+    left_model = cahvor(np.zeros(3), np.eye(3), (242.0, 177.5), (0.0, 0.03, -0.01))
+    right_model = cahvor(np.array([0.3, 0.004, 0.01]), rotation(0.4, -1.5, 0.6), (237.0, 183.0), (0.0, 0.025, 0.004))
+    job = RunInput(render(left_model), render(right_model), camera_models=(left_model, right_model))
+    stages: list[str] = []
+    ctx = RunContext(JobOptions(formats=["stl"]), tmp_path, progress=lambda s, f: stages.append(s))
+    report = run.reconstruct(job, ctx)
+    assert stages[0] == "rectification" and "rectification" in report.resources.stages
+    assert report.rectification is not None and report.rectification.left_model["type"] == "CAHVOR"
+    assert report.approximate_camera_model is False
+    # Raw frames default to the rover depth range, as the options in the report say.
+    assert report.options.depth_max_m == 25.0
+    assert report.printable.watertight is True and report.input.calibration_assumed is False

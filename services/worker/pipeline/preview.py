@@ -3,17 +3,21 @@
 A vectorised numpy z-buffer (the solid route's height rasteriser, pointed at the viewer)
 renders the mesh orthographically at the output size; pixels get smooth Lambert shading
 from a key and a fill light, terrain tinted observed (Mars ochre) or inferred (blue-grey) and the
-walls and base in neutral stone.  Matplotlib (Agg) then adds the title, legend,
-dimensions and a scale bar.  Orthographic, so the bar is exact along the screen's horizontal.
+walls and base in neutral stone.  Pillow then draws the title, legend, dimensions and a scale
+bar (no matplotlib: its import and figure machinery cost more than the render).
+Orthographic, so the bar is exact along the screen's horizontal.
 """
 
 from __future__ import annotations
 
+import importlib.util
+from functools import lru_cache
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import numpy as np
 import numpy.typing as npt
+from PIL import Image, ImageDraw
 
 from services.worker.pipeline.export import INFERRED_RGB, OBSERVED_RGB
 from services.worker.pipeline.metrics.printability import terrain_inferred_fraction
@@ -21,11 +25,12 @@ from services.worker.pipeline.printable import rasterize_top
 from services.worker.pipeline.types import BoolArray, FloatArray, IntArray, Mesh
 from shared.errors import DegenerateGeometryError, InputError
 
-if TYPE_CHECKING:
-    from matplotlib.axes import Axes
-
 __all__ = ["render_preview"]
 
+#: Text, legend labels and scale bar: a warm off-white.
+_TEXT_RGB = (232, 228, 222)
+#: Pixels per typographic point at the 100 dpi the sizes were designed for.
+_PX_PER_PT = 100 / 72
 #: Walls and base (structure, neither observed nor inferred terrain).
 _STRUCTURE_RGB = (150, 146, 140)
 #: Azimuth (degrees, from the rover's line of sight toward the right) and elevation of the view.
@@ -41,7 +46,12 @@ _SUPERSAMPLE = 1
 
 
 def render_preview(
-    mesh: Mesh, path: str | Path, *, size: tuple[int, int] = (1024, 768), title: str | None = None
+    mesh: Mesh,
+    path: str | Path,
+    *,
+    size: tuple[int, int] = (1024, 768),
+    title: str | None = None,
+    inferred_fraction: float | None = None,
 ) -> None:
     """Render a shaded oblique view of a printable mesh to a PNG.
 
@@ -55,6 +65,9 @@ def render_preview(
         Output size in pixels.
     title : str, optional
         Drawn at the top left.
+    inferred_fraction : float, optional
+        The terrain's inferred area fraction for the legend, when already measured (the
+        report's ``printable.inferred_fraction``); computed from the mesh otherwise.
 
     Raises
     ------
@@ -63,51 +76,43 @@ def render_preview(
     InputError
         ``size`` is smaller than 64 × 64.
     """
-    import matplotlib
-
-    matplotlib.use("Agg")
-    from matplotlib import pyplot as plt
-    from matplotlib.patches import Patch
-
     width, height = int(size[0]), int(size[1])
     if width < 64 or height < 64:
         raise InputError(f"preview size {width}x{height} is too small (at least 64x64)", size=[width, height])
     if mesh.n_faces == 0:
         raise DegenerateGeometryError("cannot render a mesh without faces", vertices=mesh.n_vertices)
     image, px_per_mm = _render(mesh, width, height)
-
-    dpi = 100
-    fig = plt.figure(figsize=(width / dpi, height / dpi), dpi=dpi)
-    ax = fig.add_axes((0.0, 0.0, 1.0, 1.0))
-    ax.imshow(image, interpolation="antialiased", extent=(0, width, height, 0))
-    ax.set_xlim(0, width)
-    ax.set_ylim(height, 0)
-    ax.axis("off")
-    font = max(8.0, height / 64)
-    text: dict[str, Any] = {"color": "#e8e4de", "fontsize": font}
+    canvas = Image.fromarray(np.rint(np.clip(image, 0.0, 1.0) * 255.0).astype(np.uint8), mode="RGB")
+    draw = ImageDraw.Draw(canvas)
+    # Type sizes as the earlier matplotlib layout: points at 100 dpi.
+    font_px = max(8.0, height / 64) * _PX_PER_PT
+    regular, bold = _font(font_px, bold=False), _font(font_px, bold=True)
+    small = _font(0.85 * font_px, bold=False)
     line_y = 0.05 * height
     if title:
-        ax.text(0.02 * width, line_y, title, fontweight="bold", va="center", **text)
-        line_y += 1.6 * font
+        draw.text((0.02 * width, line_y), title, fill=_TEXT_RGB, font=bold, anchor="lm")
+        line_y += 1.6 * font_px
     dims = np.ptp(mesh.vertices, axis=0)
-    ax.text(
-        0.02 * width, line_y, f"{dims[0]:.0f} × {dims[1]:.0f} × {dims[2]:.1f} mm", va="center", alpha=0.85,
-        **text,
+    draw.text(
+        (0.02 * width, line_y), f"{dims[0]:.0f} × {dims[1]:.0f} × {dims[2]:.1f} mm",
+        fill=_dimmed(canvas, (0.02 * width, line_y)), font=regular, anchor="lm",
+    )  # fmt: skip
+    inferred = terrain_inferred_fraction(mesh) if inferred_fraction is None else inferred_fraction
+    observed_pct = 100.0 * (1.0 - inferred)
+    _legend(
+        draw,
+        [
+            (OBSERVED_RGB, f"observed terrain ({observed_pct:.0f} %)"),
+            (INFERRED_RGB, f"inferred terrain ({100 - observed_pct:.0f} %)"),
+            (_STRUCTURE_RGB, "sides and base"),
+        ],
+        small,
+        0.85 * font_px,
+        (0.01 * width + 0.4 * font_px, 0.99 * height - 0.4 * font_px),
     )
-    observed_pct = 100.0 * (1.0 - terrain_inferred_fraction(mesh))
-    handles = [
-        Patch(color=_rgb01(OBSERVED_RGB), label=f"observed terrain ({observed_pct:.0f} %)"),
-        Patch(color=_rgb01(INFERRED_RGB), label=f"inferred terrain ({100 - observed_pct:.0f} %)"),
-        Patch(color=_rgb01(_STRUCTURE_RGB), label="sides and base"),
-    ]
-    legend = ax.legend(
-        handles=handles, loc="lower left", fontsize=font * 0.85, frameon=False, labelcolor="#e8e4de",
-        bbox_to_anchor=(0.01, 0.01),
-    )
-    legend.set_zorder(5)
-    _scale_bar(ax, px_per_mm, width, height, font)
-    fig.savefig(path, dpi=dpi, facecolor=fig.get_facecolor())
-    plt.close(fig)
+    _scale_bar(draw, px_per_mm, width, height, small, 0.85 * font_px)
+    # Level 1: a quarter of the default level's encoding time, for a slightly larger file.
+    canvas.save(Path(path), format="PNG", compress_level=1)
 
 
 def _view_basis() -> tuple[FloatArray, FloatArray, FloatArray]:
@@ -171,9 +176,11 @@ def _render(mesh: Mesh, width: int, height: int) -> tuple[FloatArray, float]:
 
 
 def _vertex_normals(faces: IntArray, normals: FloatArray, n_vertices: int) -> FloatArray:
-    out = np.zeros((n_vertices, 3))
-    for k in range(3):
-        np.add.at(out, faces[:, k], normals)
+    # Sum of incident face normals per vertex; bincount is ~10× faster than np.add.at.
+    corners = faces.ravel()
+    out = np.column_stack(
+        [np.bincount(corners, weights=np.repeat(normals[:, c], 3), minlength=n_vertices) for c in range(3)]
+    )
     unit: FloatArray = out / np.maximum(np.linalg.norm(out, axis=1, keepdims=True), 1e-12)
     return unit
 
@@ -193,11 +200,48 @@ def _tint(observed: BoolArray) -> npt.NDArray[np.float32]:
     return (rgb / 255.0).astype(np.float32)
 
 
-def _rgb01(rgb: tuple[int, int, int]) -> tuple[float, float, float]:
-    return (rgb[0] / 255, rgb[1] / 255, rgb[2] / 255)
+def _font(px: float, *, bold: bool) -> Any:
+    """DejaVu Sans (matplotlib's bundled face, so glyphs such as × and → exist) at ``px`` pixels."""
+    from PIL import ImageFont
+
+    path = _dejavu(bold)
+    if path is None:
+        return ImageFont.load_default(size=px)
+    return ImageFont.truetype(str(path), size=max(1, round(px)))
 
 
-def _scale_bar(ax: Axes, px_per_mm: float, width: int, height: int, font: float) -> None:
+@lru_cache(maxsize=2)
+def _dejavu(bold: bool) -> Path | None:
+    # Located without importing matplotlib (its import alone costs a cold job ~0.2 s).
+    spec = importlib.util.find_spec("matplotlib")
+    if spec is None or not spec.submodule_search_locations:
+        return None
+    name = "DejaVuSans-Bold.ttf" if bold else "DejaVuSans.ttf"
+    path = Path(next(iter(spec.submodule_search_locations))) / "mpl-data" / "fonts" / "ttf" / name
+    return path if path.is_file() else None
+
+
+def _dimmed(canvas: Any, at: tuple[float, float]) -> tuple[int, int, int]:
+    """Return the text colour at 85 % opacity over the background at ``at``."""
+    bg = canvas.getpixel((int(at[0]), int(at[1])))
+    return tuple(round(0.85 * t + 0.15 * b) for t, b in zip(_TEXT_RGB, bg, strict=True))
+
+
+def _legend(
+    draw: Any, entries: list[tuple[tuple[int, int, int], str]], font: Any, font_px: float, corner: tuple[float, float]
+) -> None:
+    """Colour swatches with labels, stacked upward from the lower-left ``corner``."""
+    x, y = corner
+    step = 1.4 * font_px
+    swatch_w, swatch_h = 2.0 * font_px, 0.7 * font_px
+    for rgb, label in reversed(entries):
+        y_mid = y - step / 2
+        draw.rectangle((x, y_mid - swatch_h / 2, x + swatch_w, y_mid + swatch_h / 2), fill=rgb)
+        draw.text((x + swatch_w + 0.8 * font_px, y_mid), label, fill=_TEXT_RGB, font=font, anchor="lm")
+        y -= step
+
+
+def _scale_bar(draw: Any, px_per_mm: float, width: int, height: int, font: Any, font_px: float) -> None:
     """Draw a bar of a round length (1-2-5 × 10ⁿ mm) about a sixth of the image wide."""
     target_mm = width / 6 / px_per_mm
     exponent = np.floor(np.log10(target_mm))
@@ -205,10 +249,9 @@ def _scale_bar(ax: Axes, px_per_mm: float, width: int, height: int, font: float)
     bar_px = length_mm * px_per_mm
     x1, y = 0.97 * width, 0.94 * height
     x0 = x1 - bar_px
-    ax.plot([x0, x1], [y, y], color="#e8e4de", lw=max(2.0, height / 250), solid_capstyle="butt")
+    thick = max(2, round(max(2.0, height / 250) * _PX_PER_PT))
+    draw.rectangle((x0, y - thick / 2, x1, y + thick / 2), fill=_TEXT_RGB)
+    tick = max(1, round(1.5 * _PX_PER_PT))
     for x in (x0, x1):
-        ax.plot([x, x], [y - height / 120, y + height / 120], color="#e8e4de", lw=1.5)
-    ax.text(
-        (x0 + x1) / 2, y - height / 50, f"{length_mm:g} mm", ha="center", va="bottom",
-        color="#e8e4de", fontsize=font * 0.85,
-    )
+        draw.rectangle((x - tick / 2, y - height / 120, x + tick / 2, y + height / 120), fill=_TEXT_RGB)
+    draw.text(((x0 + x1) / 2, y - height / 50), f"{length_mm:g} mm", fill=_TEXT_RGB, font=font, anchor="ms")

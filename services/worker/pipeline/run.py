@@ -168,7 +168,8 @@ def reconstruct(job: RunInput, ctx: RunContext) -> MetricsReport:
         from services.worker.pipeline import preview
 
         title = report.preview_title(options, job.source)
-        preview.render_preview(printed.mesh, ctx.out_dir / "preview.png", title=title)
+        inferred = sections["printable"]["inferred_fraction"]  # measured once, for the legend
+        preview.render_preview(printed.mesh, ctx.out_dir / "preview.png", title=title, inferred_fraction=inferred)
     result = report.assemble(sections, [*artifacts, "preview.png"], clock.report())
     report.write(ctx.out_dir / "metrics.json", result)
     ctx.progress("done", 1.0)

@@ -552,4 +552,5 @@ def write_disparity_png(path: str | Path, disparity: npt.NDArray[np.floating]) -
     """Write :func:`colorize_disparity` of ``disparity`` as an 8-bit RGB PNG at ``path``."""
     from PIL import Image
 
-    Image.fromarray(colorize_disparity(disparity)).save(Path(path), format="PNG")
+    # Level 1: a quarter of the default level's encoding time, for a slightly larger file.
+    Image.fromarray(colorize_disparity(disparity)).save(Path(path), format="PNG", compress_level=1)
