@@ -187,8 +187,8 @@ class JobOptions(BaseModel):
     )
     print_mode: PrintMode = Field(
         default=PrintMode.solid,
-        description="Printable route. Default solid: a terrain tile with walls and a flat base, closed by "
-        "construction; voxel is the study's repair.",
+        description="How the surface becomes a printable solid. Default solid: a terrain tile with walls and a "
+        "flat base, closed by construction; voxel is the study's voxel repair.",
         examples=["solid"],
     )
     print_size_mm: float = Field(

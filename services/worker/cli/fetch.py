@@ -40,7 +40,7 @@ def _run(args: argparse.Namespace) -> int:
         "left": str(pair.left_path),
         "right": str(pair.right_path),
         "model_type": pair.left_model.kind,
-        "approximate": pair.approximate,
+        "approximate_camera_model": pair.approximate_camera_model,
     }
     print(json.dumps(summary))
     return 0

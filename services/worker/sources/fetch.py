@@ -43,7 +43,7 @@ class FetchedPair:
         The verbatim API records (also written as ``left_record.json``/``right_record.json``).
     ids : dict
         ``left_image_id``, ``right_image_id``, ``left_sclk``, ``right_sclk``.
-    approximate : bool
+    approximate_camera_model : bool
         True when either model is nominal.
     """
 
@@ -60,7 +60,7 @@ class FetchedPair:
     left_record: dict[str, Any]
     right_record: dict[str, Any]
     ids: dict[str, Any]
-    approximate: bool
+    approximate_camera_model: bool
 
 
 def fetch_stereo_pair(
@@ -140,7 +140,7 @@ def fetch_stereo_pair(
             "left_instrument": left.instrument,
             "right_instrument": right.instrument,
             "model_type": models["left"].kind,
-            "approximate": approximate,
+            "approximate_camera_model": approximate,
             "credit": "NASA/JPL-Caltech",
         },
     )
@@ -158,7 +158,7 @@ def fetch_stereo_pair(
         left_record=left.record,
         right_record=right.record,
         ids=ids,
-        approximate=approximate,
+        approximate_camera_model=approximate,
     )
 
 

@@ -73,12 +73,12 @@ def test_feature_msl_nominal_fallback(nasa_server: NasaServer, tmp_path: Path) -
     pair = fetch_stereo_pair(
         "msl", 1431, "524534514", "navcam", settings=nasa_server.settings(tmp_path), out_dir=tmp_path / "msl"
     )
-    assert pair.approximate and pair.left_model.approximate and pair.right_model.approximate
+    assert pair.approximate_camera_model and pair.left_model.approximate and pair.right_model.approximate
     assert pair.ids["left_image_id"] == "NLB_524534514EDR_F0562034NCAM00280M_"
     assert pair.left_path.name == "left.jpg" and Image.open(pair.right_path).size == (1024, 1024)
     saved = json.loads(pair.left_model_path.read_text())
     assert saved["approximate"] and saved["meta"]["instrument"] == "NAV_LEFT_B"
-    assert json.loads((tmp_path / "msl" / "pair.json").read_text())["approximate"] is True
+    assert json.loads((tmp_path / "msl" / "pair.json").read_text())["approximate_camera_model"] is True
 
 
 @pytest.mark.parametrize(
