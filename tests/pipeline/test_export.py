@@ -7,16 +7,20 @@ import zipfile
 from pathlib import Path
 from typing import Any
 
+import cv2
 import numpy as np
 import pytest
 import trimesh
 from lxml import etree
+from PIL import Image
 
 from services.worker.pipeline.export import (
     INFERRED_RGB,
     OBSERVED_RGB,
+    colorize_disparity,
     load_mesh,
     write_3mf,
+    write_disparity_png,
     write_obj,
     write_ply_mesh,
     write_ply_points,
@@ -148,3 +152,24 @@ def test_text_table_formats_as_printf_would(seed: int) -> None:
     want = re.sub(r"-(0\.0+)(?=[ \n])", r"\1", printf)
     assert got == want
     assert _text_table(["x"], []) == b""
+
+
+def test_colorize_and_png(tmp_path: Path) -> None:
+    d = np.tile(np.linspace(1, 50, 32, dtype=np.float32), (8, 1))
+    d[:, :4] = np.nan
+    d[0, 10] = -3.0
+    rgb = colorize_disparity(d)
+    assert rgb.shape == (8, 32, 3) and rgb.dtype == np.uint8
+    assert (rgb[:, :4] == 0).all() and (rgb[0, 10] == 0).all()
+    assert (rgb[1:, 4:].reshape(-1, 3).max(axis=1) > 0).all()
+    # near (large disparity) and far ends get clearly different colours
+    assert np.abs(rgb[3, 5].astype(int) - rgb[3, -1]).sum() > 100
+    path = tmp_path / "d.png"
+    write_disparity_png(path, d)
+    assert np.array_equal(np.asarray(Image.open(path)), rgb)
+    assert (colorize_disparity(np.full((3, 3), np.nan)) == 0).all()
+
+
+def test_cv2_colormap_is_available() -> None:
+    # write_disparity_png relies on OpenCV's turbo map (OpenCV ≥ 4.1).
+    assert hasattr(cv2, "COLORMAP_TURBO")

@@ -3,19 +3,15 @@ from __future__ import annotations
 import sys
 import types
 from collections.abc import Callable
-from pathlib import Path
 
-import cv2
 import numpy as np
 import pytest
-from PIL import Image
 from scipy import ndimage
 
 from services.worker.pipeline.inputs import to_grey
 from services.worker.pipeline.metrics.stereo import middlebury_metrics
 from services.worker.pipeline.params import DEFAULT_PARAMS
 from services.worker.pipeline.stereo import (
-    colorize_disparity,
     compute_disparity,
     disparity_search_range,
     fill_small_gaps,
@@ -24,7 +20,6 @@ from services.worker.pipeline.stereo import (
     match_pair,
     nearest_along_row,
     row_neighbours,
-    write_disparity_png,
 )
 from shared.errors import InputShapeError
 from shared.schemas import Calibration, StereoMethod
@@ -239,27 +234,6 @@ def test_fill_small_gaps_uses_the_background_and_leaves_borders() -> None:
     assert out[0, 5:8].tolist() == [3.0, 3.0, 3.0]
     assert np.isnan(out[1, 1:8]).all()  # 7 px > max_gap
     assert np.isnan(d[0, 2])  # input untouched
-
-
-def test_colorize_and_png(tmp_path: Path) -> None:
-    d = np.tile(np.linspace(1, 50, 32, dtype=np.float32), (8, 1))
-    d[:, :4] = np.nan
-    d[0, 10] = -3.0
-    rgb = colorize_disparity(d)
-    assert rgb.shape == (8, 32, 3) and rgb.dtype == np.uint8
-    assert (rgb[:, :4] == 0).all() and (rgb[0, 10] == 0).all()
-    assert (rgb[1:, 4:].reshape(-1, 3).max(axis=1) > 0).all()
-    # near (large disparity) and far ends get clearly different colours
-    assert np.abs(rgb[3, 5].astype(int) - rgb[3, -1]).sum() > 100
-    path = tmp_path / "d.png"
-    write_disparity_png(path, d)
-    assert np.array_equal(np.asarray(Image.open(path)), rgb)
-    assert (colorize_disparity(np.full((3, 3), np.nan)) == 0).all()
-
-
-def test_cv2_colormap_is_available() -> None:
-    # write_disparity_png relies on OpenCV's turbo map (OpenCV ≥ 4.1).
-    assert hasattr(cv2, "COLORMAP_TURBO")
 
 
 def test_row_neighbours() -> None:

@@ -1,4 +1,4 @@
-"""Printable-mesh and point-cloud files: binary STL, coloured OBJ, 3MF, binary PLY.
+"""Job files: printable meshes (binary STL, coloured OBJ, 3MF), PLY clouds and meshes, disparity PNG.
 
 Observed vertices are written in a warm Mars tone and inferred ones in a blue-grey, so a viewer
 (or :func:`load_mesh`) can tell measured terrain from reconstruction.  Large text blocks (OBJ
@@ -32,6 +32,8 @@ __all__ = [
     "write_obj",
     "write_ply_mesh",
     "write_ply_points",
+    "colorize_disparity",
+    "write_disparity_png",
     "write_job_artifacts",
     "write_stl",
 ]
@@ -104,8 +106,6 @@ def write_job_artifacts(
         Printable formats to write (``printable.<ext>``).
     header, metadata : OBJ comment lines and 3MF metadata.
     """
-    from services.worker.pipeline.stereo import write_disparity_png
-
     np.save(out_dir / "disparity.npy", np.asarray(disparity, dtype=np.float32))
     write_disparity_png(out_dir / "disparity.png", disparity)
     np.save(out_dir / "depth.npy", np.asarray(depth, dtype=np.float32))
@@ -122,6 +122,43 @@ def write_job_artifacts(
             write_3mf(path, printed, metadata=metadata)
         written.append(path.name)
     return written
+
+
+def colorize_disparity(disparity: npt.NDArray[np.floating]) -> npt.NDArray[np.uint8]:
+    """Colour-map a disparity for viewing.
+
+    Parameters
+    ----------
+    disparity : (H, W) float, pixels
+        NaN or ≤ 0 = invalid.
+
+    Returns
+    -------
+    (H, W, 3) uint8
+        RGB, turbo colour map stretched over the 1st–99th percentile of valid disparities
+        (near = red); invalid pixels black.
+    """
+    import cv2
+
+    check_shape(disparity, ("H", "W"), "disparity")
+    with np.errstate(invalid="ignore"):
+        valid = np.isfinite(disparity) & (disparity > 0)
+    rgb = np.zeros((*disparity.shape, 3), dtype=np.uint8)
+    if not valid.any():
+        return rgb
+    lo, hi = np.percentile(disparity[valid], [1.0, 99.0])
+    scaled = np.clip((np.where(valid, disparity, lo) - lo) / max(hi - lo, 1e-6), 0.0, 1.0)
+    bgr = cv2.applyColorMap(np.rint(scaled * 255.0).astype(np.uint8), cv2.COLORMAP_TURBO)
+    rgb[valid] = bgr[valid][:, ::-1]
+    return rgb
+
+
+def write_disparity_png(path: str | Path, disparity: npt.NDArray[np.floating]) -> None:
+    """Write :func:`colorize_disparity` of ``disparity`` as an 8-bit RGB PNG at ``path``."""
+    from PIL import Image
+
+    # Level 1: a quarter of the default level's encoding time, for a slightly larger file.
+    Image.fromarray(colorize_disparity(disparity)).save(Path(path), format="PNG", compress_level=1)
 
 
 def vertex_colors(mesh: Mesh) -> np.ndarray:

@@ -20,8 +20,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from pathlib import Path
-from typing import Any
+from typing import Any, TypedDict, Unpack
 
 import numpy as np
 import numpy.typing as npt
@@ -101,46 +100,28 @@ def disparity_search_range(
 
 @dataclass(frozen=True)
 class StereoMatch:
-    """A disparity map and, for learned matchers, what the network run did.
-
-    Attributes
-    ----------
-    disparity : (H, W) float32
-        Pixels; NaN = invalid.
-    learned_info : dict or None
-        Device, iterations, seconds … of a learned matcher (None for classical ones).
-    """
+    """A disparity map, (H, W) float32 pixels (NaN invalid), and a learned matcher's run info (or None)."""
 
     disparity: Float32Array
     learned_info: dict[str, Any] | None = None
 
 
+class MatchOptions(TypedDict, total=False):
+    """Keyword arguments of :func:`match_pair` besides the pair, method and parameters."""
+
+    calib: Calibration | None
+    max_disparity: int | None
+    depth_range_m: tuple[float, float] | None
+    iters: int | None
+    learned: LearnedConfig | None
+    learned_params: LearnedParams | None
+
+
 def compute_disparity(
-    left: Float32Array,
-    right: Float32Array,
-    method: StereoMethod,
-    params: StereoParams,
-    *,
-    calib: Calibration | None = None,
-    max_disparity: int | None = None,
-    depth_range_m: tuple[float, float] | None = None,
-    iters: int | None = None,
-    learned: LearnedConfig | None = None,
-    learned_params: LearnedParams | None = None,
+    left: Float32Array, right: Float32Array, method: StereoMethod, params: StereoParams, **options: Unpack[MatchOptions]
 ) -> Float32Array:
-    """Compute the left-view disparity of a rectified pair (:func:`match_pair`'s disparity)."""
-    return match_pair(
-        left,
-        right,
-        method,
-        params,
-        calib=calib,
-        max_disparity=max_disparity,
-        depth_range_m=depth_range_m,
-        iters=iters,
-        learned=learned,
-        learned_params=learned_params,
-    ).disparity
+    """Return :func:`match_pair`'s disparity, (H, W) float32 pixels, NaN invalid."""
+    return match_pair(left, right, method, params, **options).disparity
 
 
 def match_pair(
@@ -517,40 +498,3 @@ def fill_small_gaps(disparity: Float32Array, max_gap: int) -> Float32Array:
     out = disparity.copy()
     out[fill] = np.minimum(left_val, right_val)[fill]
     return out
-
-
-def colorize_disparity(disparity: npt.NDArray[np.floating]) -> npt.NDArray[np.uint8]:
-    """Colour-map a disparity for viewing.
-
-    Parameters
-    ----------
-    disparity : (H, W) float, pixels
-        NaN or ≤ 0 = invalid.
-
-    Returns
-    -------
-    (H, W, 3) uint8
-        RGB, turbo colour map stretched over the 1st–99th percentile of valid disparities
-        (near = red); invalid pixels black.
-    """
-    import cv2
-
-    check_shape(disparity, ("H", "W"), "disparity")
-    with np.errstate(invalid="ignore"):
-        valid = np.isfinite(disparity) & (disparity > 0)
-    rgb = np.zeros((*disparity.shape, 3), dtype=np.uint8)
-    if not valid.any():
-        return rgb
-    lo, hi = np.percentile(disparity[valid], [1.0, 99.0])
-    scaled = np.clip((np.where(valid, disparity, lo) - lo) / max(hi - lo, 1e-6), 0.0, 1.0)
-    bgr = cv2.applyColorMap(np.rint(scaled * 255.0).astype(np.uint8), cv2.COLORMAP_TURBO)
-    rgb[valid] = bgr[valid][:, ::-1]
-    return rgb
-
-
-def write_disparity_png(path: str | Path, disparity: npt.NDArray[np.floating]) -> None:
-    """Write :func:`colorize_disparity` of ``disparity`` as an 8-bit RGB PNG at ``path``."""
-    from PIL import Image
-
-    # Level 1: a quarter of the default level's encoding time, for a slightly larger file.
-    Image.fromarray(colorize_disparity(disparity)).save(Path(path), format="PNG", compress_level=1)
