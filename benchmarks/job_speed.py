@@ -9,7 +9,9 @@
    interpreter each time (imports, file loading and every artifact included); median wall time,
    the child's peak RSS, and whether torch or Open3D were imported (``-X importtime``).
 
-Figures are medians over the repeats, so one noisy run on a shared machine moves them little.
+Figures are medians over the repeats, so one noisy run on a shared machine moves them little;
+CPU seconds (user + system) are given beside wall seconds because they barely move with the
+load other processes put on the machine.
 """
 
 from __future__ import annotations
@@ -37,10 +39,13 @@ def warm_job(repeats: int, tmp: Path) -> dict[str, Any]:
     run_once = _job_runner(scene)
     run_once(tmp / "warm-up")
     totals: list[float] = []
+    cpu: list[float] = []
     stages: dict[str, list[float]] = {}
     peak = 0.0
     for k in range(repeats):
+        started = time.process_time()
         report = run_once(tmp / f"warm-{k}")
+        cpu.append(time.process_time() - started)
         res = report["resources"]
         totals.append(float(res["total_seconds"]))
         peak = max(peak, float(res["peak_rss_mb"]))
@@ -51,6 +56,7 @@ def warm_job(repeats: int, tmp: Path) -> dict[str, Any]:
         "repeats": repeats,
         "median_seconds": round(statistics.median(totals), 3),
         "worst_seconds": round(max(totals), 3),
+        "median_cpu_seconds": round(statistics.median(cpu), 3),
         "stages_median_seconds": {k: round(statistics.median(v), 4) for k, v in stages.items()},
         "peak_rss_mb": peak,
     }
@@ -98,10 +104,12 @@ def whole_process(repeats: int, tmp: Path) -> dict[str, Any]:
     ]
     env = dict(os.environ)
     walls: list[float] = []
+    cpus: list[float] = []
     for k in range(repeats):
-        start = time.perf_counter()
+        start, used = time.perf_counter(), _children_cpu()
         subprocess.run([*cmd, "-o", str(tmp / f"cli-{k}")], check=True, env=env, capture_output=True)
         walls.append(time.perf_counter() - start)
+        cpus.append(_children_cpu() - used)
     child_peak_mb = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024
     trace = subprocess.run(
         [sys.executable, "-X", "importtime", *cmd[1:], "-o", str(tmp / "cli-trace")],
@@ -115,9 +123,15 @@ def whole_process(repeats: int, tmp: Path) -> dict[str, Any]:
         "repeats": repeats,
         "median_seconds": round(statistics.median(walls), 3),
         "worst_seconds": round(max(walls), 3),
+        "median_cpu_seconds": round(statistics.median(cpus), 3),
         "peak_rss_mb": round(child_peak_mb, 1),
         "heavy_imports": sorted(m for m in HEAVY_MODULES if m in imported),
     }
+
+
+def _children_cpu() -> float:
+    usage = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return usage.ru_utime + usage.ru_stime
 
 
 def _has_flag(flag: str) -> bool:
