@@ -23,8 +23,10 @@ from shared.report import REPORT_SCHEMA_VERSION, MetricsReport
 from shared.schemas import Calibration, JobOptions
 
 if TYPE_CHECKING:
+    from services.worker.pipeline.camera import CameraModel
     from services.worker.pipeline.completion import CompletionResult
     from services.worker.pipeline.printable import PrintableResult
+    from services.worker.pipeline.rectify import RectifiedPair
     from services.worker.pipeline.run import RunInput
     from services.worker.pipeline.stereo import StereoMatch
     from services.worker.pipeline.types import Mesh
@@ -90,7 +92,7 @@ class StageOutputs:
     depth_range: tuple[float, float]
     completed: CompletionResult
     printed: PrintableResult
-    rectified: tuple[Any, tuple[Any, Any]] | None = None
+    rectified: tuple[RectifiedPair, tuple[CameraModel, CameraModel]] | None = None
 
 
 def measure(
@@ -175,7 +177,7 @@ def write(path: Path, report: MetricsReport) -> None:
     write_json(path, report.to_json())
 
 
-def _rectification(pair: Any, models: tuple[Any, Any]) -> dict[str, Any]:
+def _rectification(pair: RectifiedPair, models: tuple[CameraModel, CameraModel]) -> dict[str, Any]:
     rotation = pair.rotation_cam_to_rover
     approximate = bool(pair.info.get("approximate", False))
     out: dict[str, Any] = {

@@ -13,7 +13,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -26,6 +26,10 @@ from services.worker.pipeline.resources import StageClock
 from shared.errors import CancelledError, InputError
 from shared.report import MetricsReport
 from shared.schemas import STUDY_CALIBRATION, Calibration, JobOptions
+
+if TYPE_CHECKING:
+    from services.worker.pipeline.camera import CameraModel
+    from services.worker.pipeline.rectify import RectifiedPair
 
 __all__ = ["GroundTruth", "RunContext", "RunInput", "reconstruct"]
 
@@ -69,7 +73,7 @@ class RunInput:
     left: np.ndarray
     right: np.ndarray
     calibration: Calibration | None = None
-    camera_models: tuple[Any, Any] | None = None
+    camera_models: tuple[CameraModel, CameraModel] | None = None
     up: np.ndarray | None = None
     source: dict[str, Any] | None = None
     ground_truth: GroundTruth | None = None
@@ -181,7 +185,9 @@ def _stage(ctx: RunContext, clock: StageClock, name: str) -> Any:
     return clock.stage(name)
 
 
-def _rectified(job: RunInput, ctx: RunContext, clock: StageClock) -> tuple[RunInput, JobOptions, Any]:
+def _rectified(
+    job: RunInput, ctx: RunContext, clock: StageClock
+) -> tuple[RunInput, JobOptions, tuple[RectifiedPair, tuple[CameraModel, CameraModel]] | None]:
     # Raw frames with camera models: rectify, orient by the rover frame, widen the depth range.
     if job.camera_models is None:
         return job, ctx.options, None
