@@ -1,7 +1,8 @@
 """Job-option flags shared by ``reconstruct`` and ``demo``: one flag per ``JobOptions`` field, same name.
 
 ``--print-size-mm`` sets ``print_size_mm``, ``--base-thickness-mm`` sets ``base_thickness_mm``
-and so on; defaults and bounds are ``JobOptions``'s (shown in ``--help``), validated by it.
+and so on; defaults, their reasons and bounds are ``JobOptions``'s (its descriptions are the
+``--help`` text), and it validates the values.
 """
 
 from __future__ import annotations
@@ -43,15 +44,14 @@ def add_job_options(parser: argparse.ArgumentParser) -> None:
     for name, enum in (("stereo", StereoMethod), ("completion", CompletionMethod), ("print_mode", PrintMode)):
         g.add_argument(
             flag(name), choices=[m.value for m in enum], default=None,
-            help=f"{fields[name].description} (default: {fields[name].default.value})",
+            help=fields[name].description,
         )  # fmt: skip
     g.add_argument(
         "--formats", default=None,
         help="comma-separated printable formats from stl,obj,3mf (default: stl,obj,3mf)",
     )  # fmt: skip
     for name, kind in _NUMBER_FIELDS.items():
-        default = fields[name].default
-        g.add_argument(flag(name), type=kind, default=None, help=f"{fields[name].description} (default: {default})")
+        g.add_argument(flag(name), type=kind, default=None, help=fields[name].description)
     add_learned_options(parser)
 
 
