@@ -21,9 +21,9 @@ __all__ = ["learned_status", "match", "parse_methods", "study_options"]
 
 def learned_status(method: StereoMethod) -> str | None:
     """Why a learned matcher cannot run here (``"not configured"`` …), or None when it can."""
-    from services.worker.pipeline.learned import learned_settings
+    from shared.config import get_settings
 
-    if method in (StereoMethod.raft, StereoMethod.raft_realtime) and not learned_settings().raft_weights:
+    if method in (StereoMethod.raft, StereoMethod.raft_realtime) and not get_settings().raft_weights:
         return "not configured (MARSPRINT_RAFT_WEIGHTS unset)"
     return None
 
@@ -52,6 +52,8 @@ def match(
         Why it did not run (weights not configured, extras missing), else None.
     """
     from services.worker.pipeline.stereo import compute_disparity
+    from services.worker.prepare import learned_config
+    from shared.config import get_settings
 
     reason = learned_status(method)
     if reason:
@@ -62,7 +64,10 @@ def match(
         if study_range and method in STUDY_STEREO:
             disp = compute_disparity(left, right, method, params)
         else:
-            disp = compute_disparity(left, right, method, params, calib=calib, depth_range_m=DEPTH_RANGE)
+            disp = compute_disparity(
+                left, right, method, params, calib=calib, depth_range_m=DEPTH_RANGE,
+                learned=learned_config(get_settings()), learned_params=DEFAULT_PARAMS.learned,
+            )  # fmt: skip
     except (MissingWeightsError, ExtrasMissingError) as exc:
         return None, 0.0, f"{exc.code}: {exc.detail}"
     return disp, time.perf_counter() - start, None

@@ -243,7 +243,7 @@ def _cached_rectification(pair: Pair) -> tuple[np.ndarray, np.ndarray, Calibrati
             return data["left"], data["right"], Calibration.model_validate(meta["calib"]), meta["info"]
     from benchmarks.rectification import _models
     from services.worker.pipeline.rectify import rectify_pair
-    from services.worker.pipeline.run import _rover_up_in_print_camera
+    from services.worker.pipeline.run import rover_up_in_print_camera
 
     left, right = load_raw(pair)
     left_model, right_model = _models(pair.folder)
@@ -253,7 +253,7 @@ def _cached_rectification(pair: Pair) -> tuple[np.ndarray, np.ndarray, Calibrati
         "model": left_model.kind + (" (nominal)" if rect.info["approximate"] else ""),
         "approximate": bool(rect.info["approximate"]),
         "median_abs_dy_px": rect.residuals.get("median_abs_dy_px"),
-        "up": None if rotation is None else _rover_up_in_print_camera(np.asarray(rotation)).tolist(),
+        "up": None if rotation is None else rover_up_in_print_camera(np.asarray(rotation)).tolist(),
     }
     grey_l, grey_r = to_grey(rect.left), to_grey(rect.right)
     path.parent.mkdir(parents=True, exist_ok=True)

@@ -46,17 +46,6 @@ STAGES = (
 #: What the geometry leaf may import from the project besides itself.
 LEAF_ALLOWED = (f"{PIPELINE}.geometry", f"{PIPELINE}.checks", f"{PIPELINE}.types", "shared.errors")
 
-#: Known violations that other work removes (issue 12: the worker layer fetches rover pairs and
-#: passes learned-matcher configuration in). Each is its own case: when one is fixed, its case
-#: passes, strict xfail fails, and the entry is deleted here.
-KNOWN_FORBIDDEN = {
-    f"{PIPELINE}.run": "run.py imports services.worker.sources for rover pairs (issue 12: the worker layer fetches)",
-    **{
-        f"{PIPELINE}.learned{suffix}": "learned/ reads the process Settings (issue 12: configuration is passed in)"
-        for suffix in ("", ".device", ".mccnn", ".psmnet.infer", ".raft.infer", ".weights")
-    },
-}
-
 
 def module_name(path: Path) -> str:
     """Dotted module name of a file under the repository root (a package is its ``__init__``)."""
@@ -120,20 +109,9 @@ def test_scanner_sees_lazy_relative_and_from_imports() -> None:
         assert any(in_part(m, (part,)) for m in MODULES), part
 
 
-@pytest.mark.parametrize(
-    "module",
-    [
-        pytest.param(m, marks=pytest.mark.xfail(strict=True, reason=KNOWN_FORBIDDEN[m])) if m in KNOWN_FORBIDDEN else m
-        for m in MODULES
-    ],
-)
+@pytest.mark.parametrize("module", list(MODULES))
 def test_pipeline_imports_no_worker_layer_api_or_settings(module: str) -> None:
     assert sorted(n for n in MODULES[module] if within(n, FORBIDDEN)) == []
-
-
-def test_known_violations_are_still_pipeline_modules() -> None:
-    # A known violation whose module was moved or deleted must leave the list, not linger.
-    assert set(KNOWN_FORBIDDEN) <= set(MODULES)
 
 
 @pytest.mark.parametrize("module", [m for m in MODULES if in_part(m, STAGES)])

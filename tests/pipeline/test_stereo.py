@@ -3,25 +3,21 @@ from __future__ import annotations
 import sys
 import types
 from collections.abc import Callable
-from pathlib import Path
 
-import cv2
 import numpy as np
 import pytest
-from PIL import Image
 from scipy import ndimage
 
 from services.worker.pipeline.geometry.image import to_grey
 from services.worker.pipeline.metrics.stereo import middlebury_metrics
 from services.worker.pipeline.params import DEFAULT_PARAMS
 from services.worker.pipeline.stereo import (
-    colorize_disparity,
     compute_disparity,
     disparity_search_range,
     fill_small_gaps,
     left_right_consistency,
     masked_median,
-    write_disparity_png,
+    match_pair,
 )
 from shared.errors import InputShapeError
 from shared.schemas import Calibration, StereoMethod
@@ -173,26 +169,39 @@ def test_search_range_is_capped_by_width() -> None:
 # --- learned methods are dispatched, not implemented here -----------------------------------
 
 
-def test_learned_methods_are_dispatched(monkeypatch: pytest.MonkeyPatch) -> None:
-    calls: list[tuple[StereoMethod, int | None]] = []
+def test_learned_methods_are_dispatched_with_their_configuration(monkeypatch: pytest.MonkeyPatch) -> None:
+    from services.worker.pipeline.learned.runtime import LearnedConfig, LearnedRun
+    from services.worker.pipeline.params import LearnedParams
+
+    calls: list[tuple[StereoMethod, int | None, LearnedConfig, LearnedParams]] = []
 
     def infer_learned(
-        left: np.ndarray, right: np.ndarray, method: StereoMethod, *, max_disparity: int | None, iters: int | None
-    ) -> np.ndarray:
-        calls.append((method, max_disparity))
+        left: np.ndarray,
+        right: np.ndarray,
+        method: StereoMethod,
+        config: LearnedConfig,
+        *,
+        max_disparity: int | None,
+        iters: int | None,
+        params: LearnedParams,
+    ) -> LearnedRun:
+        calls.append((method, max_disparity, config, params))
         out = np.full(left.shape, 5.0, np.float32)
         out[0, 0] = -1.0
-        return out
+        return LearnedRun(out, {"method": str(method), "device": "cpu", "seconds": 0.0})
 
     fake = types.ModuleType("services.worker.pipeline.learned")
     fake.infer_learned = infer_learned  # type: ignore[attr-defined]
     monkeypatch.setitem(sys.modules, "services.worker.pipeline.learned", fake)
     img = np.random.default_rng(0).random((30, 40)).astype(np.float32)
     disp = compute_disparity(img, img, StereoMethod.raft, PARAMS)
-    assert calls == [(StereoMethod.raft, None)]
+    assert calls[-1][:2] == (StereoMethod.raft, None)
     assert np.isnan(disp[0, 0]) and np.all(disp.ravel()[1:] == 5.0)
-    compute_disparity(img, img, StereoMethod.psmnet, PARAMS, max_disparity=20)
-    assert calls[-1] == (StereoMethod.psmnet, 32)
+    config, tiles = LearnedConfig(device="cpu"), LearnedParams(tile_overlap_rows=8)
+    match = match_pair(img, img, StereoMethod.psmnet, PARAMS, max_disparity=20, learned=config, learned_params=tiles)
+    assert calls[-1] == (StereoMethod.psmnet, 32, config, tiles)
+    assert match.learned_info == {"method": "psmnet", "device": "cpu", "seconds": 0.0}
+    assert match_pair(img, img, StereoMethod.sgbm, PARAMS).learned_info is None
 
 
 # --- helpers on hand-made arrays ------------------------------------------------------------
@@ -223,27 +232,6 @@ def test_fill_small_gaps_uses_the_background_and_leaves_borders() -> None:
     assert out[0, 5:8].tolist() == [3.0, 3.0, 3.0]
     assert np.isnan(out[1, 1:8]).all()  # 7 px > max_gap
     assert np.isnan(d[0, 2])  # input untouched
-
-
-def test_colorize_and_png(tmp_path: Path) -> None:
-    d = np.tile(np.linspace(1, 50, 32, dtype=np.float32), (8, 1))
-    d[:, :4] = np.nan
-    d[0, 10] = -3.0
-    rgb = colorize_disparity(d)
-    assert rgb.shape == (8, 32, 3) and rgb.dtype == np.uint8
-    assert (rgb[:, :4] == 0).all() and (rgb[0, 10] == 0).all()
-    assert (rgb[1:, 4:].reshape(-1, 3).max(axis=1) > 0).all()
-    # near (large disparity) and far ends get clearly different colours
-    assert np.abs(rgb[3, 5].astype(int) - rgb[3, -1]).sum() > 100
-    path = tmp_path / "d.png"
-    write_disparity_png(path, d)
-    assert np.array_equal(np.asarray(Image.open(path)), rgb)
-    assert (colorize_disparity(np.full((3, 3), np.nan)) == 0).all()
-
-
-def test_cv2_colormap_is_available() -> None:
-    # write_disparity_png relies on OpenCV's turbo map (OpenCV ≥ 4.1).
-    assert hasattr(cv2, "COLORMAP_TURBO")
 
 
 def test_masked_median_removes_outliers_and_keeps_invalid() -> None:

@@ -19,15 +19,16 @@ NaN = invalid (as the study, d ≤ 0 is invalid).
 from __future__ import annotations
 
 import math
-from pathlib import Path
-from typing import Any
+from dataclasses import dataclass
+from typing import Any, TypedDict, Unpack
 
 import numpy as np
 import numpy.typing as npt
 
 from services.worker.pipeline.checks import check_same_shape, check_shape
 from services.worker.pipeline.geometry.image import nearest_along_row, row_neighbours
-from services.worker.pipeline.params import StereoParams
+from services.worker.pipeline.learned.runtime import LearnedConfig
+from services.worker.pipeline.params import LearnedParams, StereoParams
 from shared.errors import InputShapeError, StageError
 from shared.schemas import Calibration, StereoMethod
 
@@ -98,7 +99,33 @@ def disparity_search_range(
     return int(min(n, cap))
 
 
+@dataclass(frozen=True)
+class StereoMatch:
+    """A disparity map, (H, W) float32 pixels (NaN invalid), and a learned matcher's run info (or None)."""
+
+    disparity: Float32Array
+    learned_info: dict[str, Any] | None = None
+
+
+class MatchOptions(TypedDict, total=False):
+    """Keyword arguments of :func:`match_pair` besides the pair, method and parameters."""
+
+    calib: Calibration | None
+    max_disparity: int | None
+    depth_range_m: tuple[float, float] | None
+    iters: int | None
+    learned: LearnedConfig | None
+    learned_params: LearnedParams | None
+
+
 def compute_disparity(
+    left: Float32Array, right: Float32Array, method: StereoMethod, params: StereoParams, **options: Unpack[MatchOptions]
+) -> Float32Array:
+    """Return :func:`match_pair`'s disparity, (H, W) float32 pixels, NaN invalid."""
+    return match_pair(left, right, method, params, **options).disparity
+
+
+def match_pair(
     left: Float32Array,
     right: Float32Array,
     method: StereoMethod,
@@ -108,8 +135,10 @@ def compute_disparity(
     max_disparity: int | None = None,
     depth_range_m: tuple[float, float] | None = None,
     iters: int | None = None,
-) -> Float32Array:
-    """Compute the left-view disparity of a rectified pair.
+    learned: LearnedConfig | None = None,
+    learned_params: LearnedParams | None = None,
+) -> StereoMatch:
+    """Match a rectified pair: the left-view disparity and the learned matcher's run information.
 
     Parameters
     ----------
@@ -124,12 +153,17 @@ def compute_disparity(
         Bound the search range, see :func:`disparity_search_range`.
     iters : int, optional
         Refinement iterations of iterative learned matchers (RAFT-Stereo); None = the
-        configured default.
+        checkpoint's default.
+    learned : LearnedConfig, optional
+        Weights and device of the learned matchers (None: nothing configured).
+    learned_params : LearnedParams, optional
+        Tiling and post-processing knobs of the learned matchers (default ``DEFAULT_PARAMS``).
 
     Returns
     -------
-    (H, W) float32
-        Disparity, pixels; NaN = invalid.
+    StereoMatch
+        ``disparity`` (H, W) float32 in pixels, NaN = invalid; ``learned_info`` for learned
+        matchers.
     """
     check_shape(left, ("H", "W"), "left")
     check_same_shape(left, right, ("left", "right"))
@@ -146,16 +180,26 @@ def compute_disparity(
         n_disp = estimate_search_range(left, right, params, n_disp)
     if method not in CLASSICAL_METHODS:
         from services.worker.pipeline.learned import infer_learned
+        from services.worker.pipeline.params import DEFAULT_PARAMS
 
-        disp = np.asarray(infer_learned(left, right, method, max_disparity=n_disp if bounded else None, iters=iters))
+        run = infer_learned(
+            left,
+            right,
+            method,
+            learned or LearnedConfig(),
+            max_disparity=n_disp if bounded else None,
+            iters=iters,
+            params=learned_params or DEFAULT_PARAMS.learned,
+        )
+        disp = np.asarray(run.disparity)
         check_shape(disp, left.shape, "disparity")
-        return _invalid_to_nan(disp.astype(np.float32))
+        return StereoMatch(_invalid_to_nan(disp.astype(np.float32)), dict(run.info))
     l8, r8 = _to_uint8(left), _to_uint8(right)
     if method is StereoMethod.sgbm:
-        return _invalid_to_nan(_fixed_to_float(_study_matcher(params, n_disp).compute(l8, r8)))
+        return StereoMatch(_invalid_to_nan(_fixed_to_float(_study_matcher(params, n_disp).compute(l8, r8))))
     if method is StereoMethod.sgbm_wls:
-        return _sgbm_wls(l8, r8, params, n_disp)
-    return _sgbm_refined(l8, r8, params, n_disp)
+        return StereoMatch(_sgbm_wls(l8, r8, params, n_disp))
+    return StereoMatch(_sgbm_refined(l8, r8, params, n_disp))
 
 
 def estimate_search_range(left: Float32Array, right: Float32Array, params: StereoParams, cap: int) -> int:
@@ -409,39 +453,3 @@ def fill_small_gaps(disparity: Float32Array, max_gap: int) -> Float32Array:
     out = disparity.copy()
     out[fill] = np.minimum(left_val, right_val)[fill]
     return out
-
-
-def colorize_disparity(disparity: npt.NDArray[np.floating]) -> npt.NDArray[np.uint8]:
-    """Colour-map a disparity for viewing.
-
-    Parameters
-    ----------
-    disparity : (H, W) float, pixels
-        NaN or ≤ 0 = invalid.
-
-    Returns
-    -------
-    (H, W, 3) uint8
-        RGB, turbo colour map stretched over the 1st–99th percentile of valid disparities
-        (near = red); invalid pixels black.
-    """
-    import cv2
-
-    check_shape(disparity, ("H", "W"), "disparity")
-    with np.errstate(invalid="ignore"):
-        valid = np.isfinite(disparity) & (disparity > 0)
-    rgb = np.zeros((*disparity.shape, 3), dtype=np.uint8)
-    if not valid.any():
-        return rgb
-    lo, hi = np.percentile(disparity[valid], [1.0, 99.0])
-    scaled = np.clip((np.where(valid, disparity, lo) - lo) / max(hi - lo, 1e-6), 0.0, 1.0)
-    bgr = cv2.applyColorMap(np.rint(scaled * 255.0).astype(np.uint8), cv2.COLORMAP_TURBO)
-    rgb[valid] = bgr[valid][:, ::-1]
-    return rgb
-
-
-def write_disparity_png(path: str | Path, disparity: npt.NDArray[np.floating]) -> None:
-    """Write :func:`colorize_disparity` of ``disparity`` as an 8-bit RGB PNG at ``path``."""
-    from PIL import Image
-
-    Image.fromarray(colorize_disparity(disparity)).save(Path(path), format="PNG")
