@@ -617,6 +617,7 @@ def ablation_section(data: dict[str, Any] | None, e2e: dict[str, Any] | None, im
                 + ("**beats it on all three**." if all(wins) else f"wins {sum(wins)} of 3."),
                 "",
             ]
+        out += _ablation_family(data)
         out += [f"![Ablation per case]({_plot_ablation(data, img_dir)})", ""]
     out += ["### 4b. Synthetic Mars scenes end to end (stereo → completion → printable)", ""]
     if e2e is None:
@@ -638,6 +639,52 @@ def ablation_section(data: dict[str, Any] | None, e2e: dict[str, Any] | None, im
         )
         rows.append([who, r["config"].split(": ", 1)[1], str(r["n"]), *cells(r, E2E_COLS)])
     out += md_table(["source", "configuration", "n", *(c[1] for c in E2E_COLS)], rows)
+    return out
+
+
+def _ablation_family(data: dict[str, Any]) -> list[str]:
+    """The reproduction check and the randomised family's distributions (benchmarks/ablation.py)."""
+    out: list[str] = []
+    repro = data.get("reproduction")
+    if repro:
+        off = [f"{m} {k} {v['ours']:.4g} vs {v['study']:.4g}" for m, r in repro.items() for k, v in r.items()
+               if not v["within"]]
+        out += [
+            "The study's own methods on these cases, within 10 % of its table on every metric: "
+            + ("**yes**." if not off else "**no** — off: " + "; ".join(off) + "."),
+            "",
+        ]
+    family = data.get("family")
+    if not family:
+        return out
+    out += [
+        f"**Randomised family**: {family['cases_count']} cases (6 terrain kinds × 4 mask kinds × "
+        f"{family['seeds']} seeds, `benchmarks/ablation_cases.py`), {family['wall_seconds']:.1f} s wall; "
+        "mean / median / worst per method.",
+        "",
+    ]
+    rows = []
+    for method, d in family["distribution"].items():
+        rows.append(
+            [
+                "true surface" if method == "truth" else method,
+                *(f"{d[k]['mean']:.4f} / {d[k]['median']:.4f} / {d[k]['worst']:.4f}" for k in ("chamfer",)),
+                *(f"{d[k]['mean']:.3f} / {d[k]['median']:.3f} / {d[k]['worst']:.3f}" for k in ("coverage", "novelty")),
+                f"{d['components']['worst']:.0f}",
+            ]
+        )
+    out += md_table(["completion", "Chamfer", "coverage", "novelty", "CC worst"], rows)
+    checks = family.get("checks", {})
+    if checks:
+        out += [
+            "`default` on the family: "
+            + "; ".join(
+                f"{k.replace('_', ' ')} {c['value']:.4g} (bound {c['bound']}: {'met' if c['met'] else '**missed**'})"
+                for k, c in checks.items()
+            )
+            + ".",
+            "",
+        ]
     return out
 
 

@@ -4,7 +4,7 @@ import pytest
 from services.worker.pipeline.completion import complete_surface, observed_flags
 from services.worker.pipeline.completion.grid import triangulate_grid
 from services.worker.pipeline.completion.terrain import fill_region, fit_inverse_depth_plane
-from services.worker.pipeline.metrics.completion import topology_metrics
+from services.worker.pipeline.metrics.completion import completion_metrics, topology_metrics
 from services.worker.pipeline.params import CloudParams, CompletionParams
 from shared.errors import DegenerateGeometryError, NoValidDepthError
 from shared.schemas import STUDY_CALIBRATION, CompletionMethod
@@ -194,3 +194,61 @@ def test_observed_flags_threshold():
     visible = np.c_[np.linspace(0, 1, 101), np.zeros(101), np.zeros(101)]
     flags = observed_flags(np.array([[0.5, 0.005, 0.0], [0.5, 0.05, 0.0]]), visible, 0.01)
     np.testing.assert_array_equal(flags, [True, False])
+
+
+# --- failure modes of a trend extrapolation: a wide edge band over terrain whose slope changes
+
+
+def _band_case(terrain):
+    from benchmarks import ablation_cases as ac
+
+    band = ac.Spec("band", (("side", 0.0), ("fraction", 1.0 / 3.0)))
+    return ac.make_case(terrain, band)
+
+
+def _chamfer(case, method):
+    result = complete_surface(case.depth, case.calib, method, PARAMS, CLOUD)
+    m = completion_metrics(result.mesh.vertices, result.mesh.faces, case.reference)
+    return m["chamfer"], result
+
+
+#: A steep sinusoidal ridge (0.37 m, 1.25 m wavelength) whose crest lies inside the band: the
+#: slope at the band's edge reverses within it, and continuing it overshoots (the old default
+#: scored 0.110 against diffusion's 0.042 here).
+RIDGE = {"amp": 0.374, "wavelength": 1.248, "phase": 1.350, "theta": 0.187, "tx": -0.071, "ty": 0.109}
+#: A smooth 0.29 m step whose top flattens inside the band (old default 0.0127 vs 0.0087).
+STEP = {"height": 0.289, "width": 0.122, "offset": -0.018, "theta": -0.376, "tx": -0.035, "ty": -0.111}
+
+
+@pytest.mark.parametrize(("kind", "values"), [("ridge", RIDGE), ("step", STEP)], ids=["ridge", "step"])
+def test_edge_band_does_not_overshoot(kind, values):
+    from benchmarks import ablation_cases as ac
+
+    case = _band_case(ac.Spec(kind, tuple((k, float(v)) for k, v in values.items())))
+    ours, result = _chamfer(case, CompletionMethod.default)
+    theirs, _ = _chamfer(case, CompletionMethod.diffusion)
+    assert ours <= 1.05 * theirs
+    assert topology_metrics(result.mesh.vertices, result.mesh.faces)["components"] == 1
+
+
+def test_sigma_is_zero_where_observed_and_grows_into_the_band():
+    from benchmarks import ablation_cases as ac
+
+    case = _band_case(ac.Spec("ridge", tuple((k, float(v)) for k, v in RIDGE.items())))
+    result = complete_surface(case.depth, case.calib, CompletionMethod.terrain, PARAMS, CLOUD)
+    sigma, mesh = result.sigma, result.mesh
+    assert sigma is not None and sigma.shape == mesh.observed.shape and sigma.dtype == np.float64
+    assert np.isfinite(sigma).all() and (sigma >= 0).all()
+    u = mesh.vertices[:, 0] / mesh.vertices[:, 2] * case.calib.fx + case.calib.cx
+    visible = u < (2.0 / 3.0) * case.calib.width - 4
+    assert np.all(sigma[visible] == 0.0)
+    # Growing with the distance from the data: the band's far edge is less certain than its near edge.
+    edge = (2.0 / 3.0) * case.calib.width
+    near = sigma[(u > edge + 4) & (u < edge + 40)]
+    far = sigma[u > case.calib.width - 40]
+    assert np.median(far) > 2.0 * np.median(near) > 0
+
+
+def test_study_methods_carry_no_sigma(plane_case):
+    _, depth = plane_case
+    assert complete_surface(depth, CALIB, CompletionMethod.diffusion, PARAMS, CLOUD).sigma is None

@@ -162,14 +162,17 @@ class CompletionParams(_Frozen):
     )
     terrain_tension_cells: float = Field(
         64.0,
-        description="Tension length ℓ (grid cells, 128 px at stride 2): within ~ℓ of the rim a hole is bridged "
-        "like a thin plate (slopes continue); farther the fill relaxes to the fitted plane instead of "
-        "extrapolating a slope without bound. 64 scored best of 6/24/64/1000 on the ablation.",
+        description="Tension length ℓ (grid cells, 128 px at stride 2) of the trend fill: within ~ℓ of the rim a "
+        "hole is bridged like a thin plate (slopes continue), farther it relaxes to the fitted plane. 64 scored "
+        "best of 6/24/64/1000 on the former ablation cases. It also caps the estimated slope correlation length λ that "
+        "blends the trend into the slope-free conservative fill (λ itself is measured per depth map, no knob).",
     )
     terrain_max_extrapolation: float = Field(
-        0.3,
+        0.4,
         description="Unknown regions open to the image border are filled up to this fraction of the image "
-        "diagonal from an observed pixel; farther is beyond what the observations constrain.",
+        "diagonal from an observed pixel; farther is beyond what the observations constrain. 0.4 reaches across "
+        "an edge band of 45 % of a 4:3 frame's width (0.36 of its diagonal): the fill there is the slope-free "
+        "conservative continuation and carries its growing σ, so it no longer needs a tighter bound.",
     )
     terrain_max_depth_ratio: float = Field(
         1.5,

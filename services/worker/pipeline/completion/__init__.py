@@ -42,12 +42,17 @@ class CompletionResult:
         Seconds per step (``cloud``, ``mesh``, ``flags``).
     info : dict
         Method name and method-specific counts.
+    sigma : (n,) float64, metres, or None
+        Per-vertex 1-σ depth uncertainty along the vertex's ray, aligned with
+        ``mesh.observed`` (0 on observed cells, growing with the distance from the data);
+        ``terrain`` only — the study's methods carry no uncertainty model (None).
     """
 
     mesh: Mesh
     visible_points: FloatArray
     timings: dict[str, float] = field(default_factory=dict)
     info: dict[str, Any] = field(default_factory=dict)
+    sigma: FloatArray | None = None
 
 
 def observed_flags(vertices: FloatArray, visible_points: FloatArray, tau_fraction: float) -> BoolArray:
@@ -115,6 +120,7 @@ def complete_surface(
     timings["cloud"] = time.perf_counter() - start
 
     start = time.perf_counter()
+    sigma: FloatArray | None = None
     if resolved is CompletionMethod.alpha:
         vertices, faces = alpha_mesh(points, params)
     elif resolved is CompletionMethod.poisson:
@@ -124,7 +130,7 @@ def complete_surface(
     elif resolved is CompletionMethod.diffusion:
         vertices, faces = diffusion_mesh(depth, calib, params, cloud_params)
     else:
-        vertices, faces, extra = terrain_mesh(depth, calib, params, cloud_params)
+        vertices, faces, sigma, extra = terrain_mesh(depth, calib, params, cloud_params)
         info.update(extra)
     timings["mesh"] = time.perf_counter() - start
     if faces.shape[0] == 0:
@@ -136,4 +142,4 @@ def complete_surface(
     observed = observed_flags(vertices, points, params.observed_tau_fraction)
     timings["flags"] = time.perf_counter() - start
     mesh = Mesh(vertices=vertices, faces=faces, observed=observed, meta={"method": resolved.value})
-    return CompletionResult(mesh=mesh, visible_points=points, timings=timings, info=info)
+    return CompletionResult(mesh=mesh, visible_points=points, timings=timings, info=info, sigma=sigma)

@@ -7,11 +7,20 @@ Design (why each step):
 * Holes are filled in **inverse depth**: a plane in the scene is exactly linear in ``(u, v)``
   there, so a robust plane fit in inverse depth (any tilted ground, seen from any camera pose)
   is the prior, and only the residual relief is interpolated.
-* The residual is interpolated by a tension-spline energy ``|Δr|² + |∇r|² / ℓ²`` with every
-  observed cell held fixed, solved exactly with one ``scipy.sparse`` factorisation: slopes are
-  continued smoothly across a hole (the bending term) but far from the rim the fill relaxes
-  to the plane (the membrane term, length ``ℓ = terrain_tension_cells``), so extrapolation
-  does not run away.
+* A hole enclosed by observations is interpolated by the **trend** fill: the residual under
+  the tension-spline energy ``|Δr|² + |∇r|² / ℓ²`` (slopes continued smoothly across the
+  rim, ``ℓ = terrain_tension_cells``) on top of the plane.  An unknown region open to the
+  image border is an extrapolation, and there a slope is only worth continuing as far as the
+  observed slopes stay correlated: the trend is blended per cell, by ``ρ(d) = exp(−d² / 2λ²)``
+  (``d`` the distance to the nearest observed cell, ``λ`` the correlation length of the
+  observed relief's gradient, estimated per depth map, see
+  :func:`gradient_correlation_length`), into a **conservative** fill that carries no slope at
+  all (the nearest observed value, smoothed, see :func:`conservative_fill`; the study's
+  diffusion fill done exactly).  So a wide edge band over a ridge or a step does not
+  overshoot, and interior holes keep the trend's quality.
+* Each vertex carries an uncertainty ``σ`` of the same kriging form: ``σ² = s²(1 − ρ(d)²)``,
+  ``s`` the observed residual's standard deviation (the relief the data show), converted to
+  depth along the ray — 0 on observed cells, growing to the relief's spread far from data.
 * The fill is bounded to the observed footprint: every hole enclosed by observations is
   filled; unknown regions open to the image border only within ``terrain_max_extrapolation``
   (fraction of the image diagonal) of an observed pixel; filled depth outside the depth range
@@ -177,13 +186,159 @@ def inpaint_residual(
     out[known] = residual.ravel()[known]
     if unknown.size:
         rhs = -(system[unknown][:, known] @ out[known])
-        out[unknown] = sparse_linalg.spsolve(system[unknown][:, unknown].tocsc(), rhs)
+        # The system is symmetric: a symmetric fill-reducing ordering factorises ~15 % faster.
+        out[unknown] = sparse_linalg.spsolve(system[unknown][:, unknown].tocsc(), rhs, permc_spec="MMD_AT_PLUS_A")
     return out.reshape(residual.shape)
+
+
+def gradient_correlation_length(residual: FloatArray, observed: BoolArray, max_cells: float) -> float:
+    """Distance over which the observed slope stays predictable: the gradient's correlation length.
+
+    The residual's forward-difference gradient ``g`` is taken on observed cells; along each
+    grid axis ``e`` its autocorrelation ``ρ_e(k) = Σ g(p)·g(p + k e) / Σ |g|²`` (over pairs both
+    observed) is evaluated at doubling lags ``k = 1, 2, 4, …`` and ``λ_e`` is the lag where it
+    falls to ``e^{-1/2}`` (a Gaussian correlation ``exp(−k²/2λ²)``, interpolated in
+    ``(k², ln ρ)``).  The shorter axis wins: a scarp or a ridge crest running along one axis
+    keeps its slope correlated along it, but a fill extrapolating across it must not trust the
+    slope farther than it stays correlated across.
+
+    Parameters
+    ----------
+    residual : (R, C) float64
+        Values on observed cells (others ignored).
+    observed : (R, C) bool
+    max_cells : float
+        Returned when the gradient stays correlated at every lag up to it (or there is no
+        slope at all, e.g. a plane: then the trend and the conservative fill agree anyway).
+
+    Returns
+    -------
+    length : float, grid cells
+        In ``(0, max_cells]``.
+    """
+    r = np.where(observed, residual, 0.0)
+    gx = np.where(observed[:, 1:] & observed[:, :-1], r[:, 1:] - r[:, :-1], np.nan)[:-1, :]
+    gy = np.where(observed[1:, :] & observed[:-1, :], r[1:, :] - r[:-1, :], np.nan)[:, :-1]
+    ok = np.isfinite(gx) & np.isfinite(gy)
+    gx, gy = np.where(ok, gx, 0.0), np.where(ok, gy, 0.0)
+    if not float((gx**2 + gy**2).sum()) > 0:
+        return float(max_cells)
+    threshold = np.exp(-0.5)
+    lengths = []
+    for axis in (0, 1):
+        length = float(max_cells)
+        prev_lag, prev_rho = 0.0, 1.0
+        lag = 1
+        while lag <= min(max_cells, ok.shape[axis] - 1):
+            head = [slice(None), slice(None)]
+            tail = [slice(None), slice(None)]
+            head[axis], tail[axis] = slice(None, -lag), slice(lag, None)
+            a, b = tuple(head), tuple(tail)
+            both = ok[a] & ok[b]
+            num = float((gx[a] * gx[b] + gy[a] * gy[b])[both].sum())
+            den = 0.5 * float(((gx[a] ** 2 + gy[a] ** 2) + (gx[b] ** 2 + gy[b] ** 2))[both].sum())
+            rho = num / den if den > 0 else 0.0
+            if rho < threshold:
+                if rho <= 0.0:
+                    length = prev_lag + (prev_rho - threshold) / (prev_rho - rho) * (lag - prev_lag)
+                else:
+                    # A Gaussian is linear in (k², ln ρ): interpolate there between the two lags.
+                    k0, k1, l0, l1 = prev_lag**2, float(lag) ** 2, np.log(prev_rho), np.log(rho)
+                    length = float(np.sqrt(k0 + (l0 + 0.5) / (l0 - l1) * (k1 - k0)))
+                break
+            prev_lag, prev_rho = float(lag), rho
+            lag *= 2
+        lengths.append(min(length, float(max_cells)))
+    return float(max(min(lengths), 1.0))
+
+
+def conservative_fill(w: FloatArray, observed: BoolArray, region: BoolArray, length_cells: float) -> FloatArray:
+    """Continue the data without carrying any slope: the nearest observed value, smoothed.
+
+    Minimises ``Σ |∇f|² + Σ (f − N)² / (λ·d)`` over ``region`` with observed cells held fixed,
+    ``N`` the value of the nearest observed cell and ``d`` the distance to it.  ``N`` keeps what
+    varies *along* the rim (a tilt along an edge band) and carries nothing *across* it (no
+    overshoot).  What is carried a distance ``d`` through terrain that decorrelates every ``λ``
+    is smoothed over ``sqrt(λ·d)`` (the spread of a ``d/λ``-step random walk of step ``λ``):
+    seams where the nearest cell jumps vanish, ripples are not copied as streaks.
+
+    Parameters
+    ----------
+    w : (R, C) float64
+        Values on observed cells (others ignored).
+    observed : (R, C) bool
+    region : (R, C) bool
+    length_cells : float
+        λ, grid cells.
+
+    Returns
+    -------
+    filled : (R, C) float64
+        ``w`` on observed cells, the solution on ``region``, NaN elsewhere.
+    """
+    distance, (ii, jj) = ndimage.distance_transform_edt(~observed, return_indices=True)
+    nearest = np.where(observed, w, 0.0)[ii, jj]
+    lap = grid_laplacian(observed | region)
+    unknown = np.flatnonzero(region.ravel())
+    known = np.flatnonzero(observed.ravel())
+    out = np.full(w.size, np.nan)
+    out[known] = w.ravel()[known]
+    if unknown.size:
+        screen = 1.0 / (max(length_cells, 1.0) * np.maximum(distance.ravel()[unknown], 1.0))
+        system = (lap[unknown][:, unknown] + sparse.diags(screen)).tocsc()
+        rhs = screen * nearest.ravel()[unknown] - lap[unknown][:, known] @ out[known]
+        out[unknown] = sparse_linalg.spsolve(system, rhs, permc_spec="MMD_AT_PLUS_A")
+    return out.reshape(w.shape)
+
+
+def blend_fills(
+    w: FloatArray, plane: FloatArray, observed: BoolArray, region: BoolArray, tension_cells: float
+) -> tuple[FloatArray, FloatArray, float]:
+    """Fill inverse depth: the trend in enclosed holes, trend blended into the conservative fill elsewhere.
+
+    A hole enclosed by observations is an interpolation, held by data on every side, and keeps
+    the trend fill.  Unknown regions open to the image border are extrapolations: there the
+    trend is trusted with weight ``ρ = exp(−d²/2λ²)`` and the conservative fill takes over.
+
+    Parameters
+    ----------
+    w : (R, C) float64, 1/metres
+        Inverse depth on observed cells (others ignored).
+    plane : (R, C) float64, 1/metres
+        The robust inverse-depth plane (the trend fill's prior).
+    observed : (R, C) bool
+    region : (R, C) bool
+        Unknown cells to fill.
+    tension_cells : float
+        ℓ of the trend fill; also the cap on the correlation length (beyond ℓ the trend fill
+        has relaxed to the plane anyway).
+
+    Returns
+    -------
+    filled : (R, C) float64, 1/metres
+        Observed values kept; ``ρ·trend + (1 − ρ)·conservative`` on ``region``; NaN elsewhere.
+    rho : (R, C) float64
+        ``exp(−d²/2λ²)``, the correlation with the nearest data (``d``, cells, to the nearest
+        observed cell; 1 on observed cells): the trend's weight in border-open regions (1 in
+        enclosed holes), and what the uncertainty grows with everywhere.
+    length : float, grid cells
+        λ, the correlation length of the observed relief's gradient.
+    """
+    length = gradient_correlation_length(w - plane, observed, tension_cells)
+    trend = plane + inpaint_residual(w - plane, observed, region, tension_cells)
+    labels, _ = ndimage.label(~observed)
+    border = np.unique(np.r_[labels[0], labels[-1], labels[:, 0], labels[:, -1]])
+    open_region = region & np.isin(labels, border[border > 0])
+    rho = np.exp(-0.5 * (ndimage.distance_transform_edt(~observed) / length) ** 2)
+    if open_region.any():
+        conservative = conservative_fill(w, observed, open_region, length)
+        trend = np.where(open_region, rho * trend + (1.0 - rho) * conservative, trend)
+    return trend, rho, length
 
 
 def terrain_mesh(
     depth: Float32Array, calib: Calibration, params: CompletionParams, cloud_params: CloudParams
-) -> tuple[FloatArray, IntArray, dict[str, Any]]:
+) -> tuple[FloatArray, IntArray, FloatArray, dict[str, Any]]:
     """Complete a depth map into one terrain surface.
 
     Parameters
@@ -200,9 +355,12 @@ def terrain_mesh(
     vertices : (n, 3) float64, metres
         Camera frame.
     faces : (m, 3) int64
+    sigma : (n,) float64, metres
+        Per-vertex 1-σ uncertainty of the depth along the vertex's ray: 0 on observed cells,
+        ``z² · s · sqrt(1 − ρ²)`` on filled ones (``s``: observed residual spread, inverse depth).
     info : dict
-        ``filled_cells``, ``observed_cells``, ``cut_faces`` and ``dropped_faces`` (pieces other
-        than the largest).
+        ``filled_cells``, ``observed_cells``, ``cut_faces``, ``dropped_faces`` (pieces other
+        than the largest), ``correlation_cells`` (λ) and ``relief_sigma_inv_m`` (``s``).
     """
     height, width = depth.shape
     stride = params.terrain_stride
@@ -214,12 +372,15 @@ def terrain_mesh(
     plane = coeffs[0] * uu + coeffs[1] * vv + coeffs[2]
     diagonal_cells = float(np.hypot(*observed.shape))
     region = fill_region(observed, params.terrain_max_extrapolation * diagonal_cells)
-    residual = inpaint_residual(w - plane, observed, region, params.terrain_tension_cells)
-    w_full = np.where(observed, w, plane + residual)
+    w_fill, rho, length = blend_fills(w, plane, observed, region, params.terrain_tension_cells)
+    spread = float(np.std((w - plane)[observed]))
+    w_full = np.where(observed, w, w_fill)
     with np.errstate(invalid="ignore", divide="ignore"):
         z_full = np.where(w_full > 0, 1.0 / w_full, np.nan)
         valid = (observed | region) & (z_full > cloud_params.depth_min_m) & (z_full < cloud_params.depth_max_m)
+    sigma_grid = np.where(observed, 0.0, z_full**2 * spread * np.sqrt(np.clip(1.0 - rho**2, 0.0, 1.0)))
     vertices, faces, index = triangulate_grid(grid_points(z_full, u, v, calib), valid)
+    sigma = sigma_grid.ravel()[index]
     zf = z_full.ravel()[index][faces]
     jump = zf.max(axis=1) / zf.min(axis=1)
     keep = jump <= params.terrain_max_depth_ratio
@@ -231,11 +392,13 @@ def terrain_mesh(
         largest = np.bincount(labels).argmax()
         dropped = int((labels != largest).sum())
         faces = faces[labels == largest]
-    vertices, faces, _ = drop_unused_vertices(vertices, faces)
+    vertices, faces, (sigma,) = drop_unused_vertices(vertices, faces, sigma)
     info = {
         "observed_cells": int(observed.sum()),
         "filled_cells": int((valid & ~observed).sum()),
         "cut_faces": cut,
         "dropped_faces": dropped,
+        "correlation_cells": length,
+        "relief_sigma_inv_m": spread,
     }
-    return vertices, faces, info
+    return vertices, faces, np.asarray(sigma, dtype=np.float64), info
