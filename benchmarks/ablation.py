@@ -117,11 +117,11 @@ def run_cases(methods: Sequence[CompletionMethod], jobs: int) -> tuple[list[dict
 
 
 def run_family(
-    methods: Sequence[CompletionMethod], jobs: int, seeds: int
+    methods: Sequence[CompletionMethod], jobs: int, seeds: int, first_seed: int = 0
 ) -> tuple[list[dict[str, Any]], float]:
-    """Run the randomised family for ``seeds`` seeds; return the rows and the wall time (s)."""
+    """Run the family for seeds ``first_seed … first_seed + seeds − 1``; return the rows and the wall time (s)."""
     start = time.perf_counter()
-    rows = _run(ablation_cases.family_cases(range(seeds)), methods, jobs)
+    rows = _run(ablation_cases.family_cases(range(first_seed, first_seed + seeds)), methods, jobs)
     return rows, time.perf_counter() - start
 
 
@@ -218,6 +218,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--out", type=Path, default=RESULTS, help="JSON results file")
     parser.add_argument("--methods", default=",".join(m.value for m in METHODS), help="completion methods")
     parser.add_argument("--seeds", type=int, default=None, help=f"family seeds (default {FAMILY_SEEDS})")
+    parser.add_argument("--first-seed", type=int, default=0, help="first family seed (held-out checks: others)")
     parser.add_argument("--quick", action="store_true", help=f"family on {QUICK_SEEDS} seed only")
     parser.add_argument("--no-family", action="store_true", help="the study's 12 cases only")
     args = parser.parse_args(argv)
@@ -245,17 +246,19 @@ def main(argv: list[str] | None = None) -> int:
     }
     if not args.no_family:
         seeds = args.seeds if args.seeds is not None else (QUICK_SEEDS if args.quick else FAMILY_SEEDS)
-        family_rows, family_wall = run_family(methods, args.jobs, seeds)
+        family_rows, family_wall = run_family(methods, args.jobs, seeds, args.first_seed)
         n_cases = len(family_rows) // len(order)
         dist = distribution(family_rows, order)
         check = family_check(family_rows)
         print(f"\n2. Family: {n_cases} cases ({len(ablation_cases.FAMILY_TERRAINS)} terrains x "
-              f"{len(ablation_cases.FAMILY_MASKS)} masks x {seeds} seeds), {family_wall:.1f} s wall")
+              f"{len(ablation_cases.FAMILY_MASKS)} masks x {seeds} seeds from {args.first_seed}), "
+              f"{family_wall:.1f} s wall")
         _print_distribution(dist)
         for key, c in check.items():
             extra = f" (worst {c['worst_case']}; over: {len(c['cases_over'])})" if key == "vs_diffusion" else ""
             print(f"  default {key}: {c['value']:.4g} vs bound {c['bound']} {'met' if c['met'] else 'MISSED'}{extra}")
-        payload["family"] = {"seeds": seeds, "cases_count": n_cases, "wall_seconds": family_wall,
+        payload["family"] = {"seeds": seeds, "first_seed": args.first_seed, "cases_count": n_cases,
+                             "wall_seconds": family_wall,
                              "distribution": dist, "checks": check, "cases": family_rows}
 
     args.out.parent.mkdir(parents=True, exist_ok=True)

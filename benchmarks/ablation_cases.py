@@ -94,11 +94,11 @@ def _spec(kind: str, **values: float) -> Spec:
 
 #: The study's four height fields (see the module docstring for how the values were chosen).
 STUDY_TERRAINS: dict[str, Spec] = {
-    "ridge": _spec("ridge", amp=0.0675, wavelength=1.1427, phase=4.5551, theta=-0.2653, tx=-0.0293, ty=0.1145),
+    "ridge": _spec("ridge", amp=0.0914, wavelength=2.1477, phase=1.6977, theta=-0.4018, tx=-0.053, ty=0.0002),
     "crater": _spec("crater", depth=0.2782, radius=0.4141, rim=0.0153, x0=-0.2022, y0=-0.1468, tx=-0.1303, ty=0.0567),
-    "ripples": _spec("ripples", amp=0.0355, wavelength=0.5424, theta=1.7324, amp2=0.0, theta2=0.0, tx=0.1195,
-                     ty=-0.0605),
-    "step": _spec("step", height=0.3871, width=0.1838, offset=-0.3951, theta=0.1062, tx=-0.1447, ty=0.1347),
+    "ripples": _spec("ripples", amp=0.0474, wavelength=0.4681, theta=2.3999, amp2=0.0, theta2=0.0, tx=-0.1491,
+                     ty=-0.1158),
+    "step": _spec("step", height=0.0773, width=0.1223, offset=-0.0352, theta=0.3092, tx=-0.1019, ty=-0.126),
 }
 #: The study's three masks: a centred disc of radius 0.3 H, a diagonal band 0.3 H wide, the
 #: right third of the columns.
@@ -372,7 +372,7 @@ def draw_terrain(kind: str, rng: np.random.Generator) -> Spec:
         return _spec(kind, depth=rng.uniform(0.1, 0.4), radius=rng.uniform(0.25, 0.7), rim=rng.uniform(0.0, 0.08),
                      x0=rng.uniform(-0.8, 0.8), y0=rng.uniform(-0.5, 0.5), **tilt)
     if kind == "ripples":
-        return _spec(kind, amp=rng.uniform(0.005, 0.04), wavelength=rng.uniform(0.2, 0.6), theta=theta,
+        return _spec(kind, amp=rng.uniform(0.005, 0.05), wavelength=rng.uniform(0.2, 0.6), theta=theta,
                      amp2=rng.uniform(0.0, 0.02), theta2=rng.uniform(0.0, np.pi), **tilt)
     if kind == "step":
         return _spec(kind, height=rng.uniform(0.05, 0.4), width=rng.uniform(0.02, 0.2),

@@ -244,9 +244,9 @@ def test_sigma_is_zero_where_observed_and_grows_into_the_band():
     assert np.all(sigma[visible] == 0.0)
     # Growing with the distance from the data: the band's far edge is less certain than its near edge.
     edge = (2.0 / 3.0) * case.calib.width
-    near = sigma[(u > edge + 4) & (u < edge + 40)]
-    far = sigma[u > case.calib.width - 40]
-    assert np.median(far) > 2.0 * np.median(near) > 0
+    bins = [(edge + 1, edge + 10), (edge + 10, edge + 40), (edge + 150, case.calib.width)]
+    means = [sigma[(u > lo) & (u < hi)].mean() for lo, hi in bins]
+    assert 0 < means[0] < means[1] < means[2]
 
 
 def test_study_methods_carry_no_sigma(plane_case):

@@ -7,17 +7,18 @@ Design (why each step):
 * Holes are filled in **inverse depth**: a plane in the scene is exactly linear in ``(u, v)``
   there, so a robust plane fit in inverse depth (any tilted ground, seen from any camera pose)
   is the prior, and only the residual relief is interpolated.
-* A hole enclosed by observations is interpolated by the **trend** fill: the residual under
-  the tension-spline energy ``|Δr|² + |∇r|² / ℓ²`` (slopes continued smoothly across the
-  rim, ``ℓ = terrain_tension_cells``) on top of the plane.  An unknown region open to the
-  image border is an extrapolation, and there a slope is only worth continuing as far as the
-  observed slopes stay correlated: the trend is blended per cell, by ``ρ(d) = exp(−d² / 2λ²)``
-  (``d`` the distance to the nearest observed cell, ``λ`` the correlation length of the
-  observed relief's gradient, estimated per depth map, see
-  :func:`gradient_correlation_length`), into a **conservative** fill that carries no slope at
-  all (the nearest observed value, smoothed, see :func:`conservative_fill`; the study's
-  diffusion fill done exactly).  So a wide edge band over a ridge or a step does not
-  overshoot, and interior holes keep the trend's quality.
+* The residual is filled by the **trend**: the tension-spline energy ``|Δr|² + |∇r|² / ℓ²``
+  on top of the plane, every observed cell held fixed — slopes continue smoothly across the
+  rim for about ``ℓ``, then the fill relaxes.  A slope is only worth continuing as far as the
+  observed slopes stay correlated, so ``ℓ = λ``, the correlation length of the observed
+  relief's gradient, measured per depth map (see :func:`gradient_correlation_length`; capped
+  at ``terrain_tension_cells``).  Where data hold the fill on both sides (a hole, a shadow
+  strip) the trend is an interpolation and is kept; where the unknown region runs out of the
+  image (an edge band) it is an extrapolation, and there the trend is blended, by
+  ``ρ(d) = exp(−d² / 2λ²)`` of the distance ``d`` to the nearest observed cell, into a
+  **conservative** fill that carries no slope at all (the nearest observed value, smoothed,
+  see :func:`conservative_fill`; the study's diffusion fill done exactly).  So a wide edge
+  band over a ridge or a step does not overshoot.
 * Each vertex carries an uncertainty ``σ`` of the same kriging form: ``σ² = s²(1 − ρ(d)²)``,
   ``s`` the observed residual's standard deviation (the relief the data show), converted to
   depth along the ray — 0 on observed cells, growing to the relief's spread far from data.
@@ -291,14 +292,61 @@ def conservative_fill(w: FloatArray, observed: BoolArray, region: BoolArray, len
     return out.reshape(w.shape)
 
 
+def interpolated_cells(observed: BoolArray, region: BoolArray) -> BoolArray:
+    """Unknown cells held by data on the far side too: an interpolation, not an extrapolation.
+
+    From each cell a ray is cast *away* from its nearest observed cell; the cell is
+    interpolated when the ray meets an observed cell before it leaves the grid (a hole, a
+    shadow strip between two observed sides), extrapolated when it runs out of the image (an
+    edge band, the open end of a strip).
+
+    Parameters
+    ----------
+    observed : (R, C) bool
+    region : (R, C) bool
+        Unknown cells to classify.
+
+    Returns
+    -------
+    interpolated : (R, C) bool
+        True on the interpolated cells of ``region``.
+    """
+    rows, cols = observed.shape
+    _, (ii, jj) = ndimage.distance_transform_edt(~observed, return_indices=True)
+    rr, cc = np.nonzero(region)
+    dr, dc = (rr - ii[rr, cc]).astype(np.float64), (cc - jj[rr, cc]).astype(np.float64)
+    norm = np.hypot(dr, dc)
+    norm[norm == 0] = 1.0
+    dr, dc = dr / norm, dc / norm
+    pr, pc = rr.astype(np.float64), cc.astype(np.float64)
+    hit = np.zeros(rr.size, dtype=bool)
+    alive = np.arange(rr.size)
+    for _ in range(int(np.ceil(np.hypot(rows, cols)))):
+        if alive.size == 0:
+            break
+        pr[alive] += dr[alive]
+        pc[alive] += dc[alive]
+        ri, ci = np.rint(pr[alive]).astype(np.int64), np.rint(pc[alive]).astype(np.int64)
+        inside = (ri >= 0) & (ri < rows) & (ci >= 0) & (ci < cols)
+        met = np.zeros(alive.size, dtype=bool)
+        met[inside] = observed[ri[inside], ci[inside]]
+        hit[alive[met]] = True
+        alive = alive[inside & ~met]
+    out = np.zeros(observed.shape, dtype=bool)
+    out[rr[hit], cc[hit]] = True
+    return out
+
+
 def blend_fills(
     w: FloatArray, plane: FloatArray, observed: BoolArray, region: BoolArray, tension_cells: float
 ) -> tuple[FloatArray, FloatArray, float]:
-    """Fill inverse depth: the trend in enclosed holes, trend blended into the conservative fill elsewhere.
+    """Fill inverse depth: the trend where data hold it on both sides, the conservative fill far out.
 
-    A hole enclosed by observations is an interpolation, held by data on every side, and keeps
-    the trend fill.  Unknown regions open to the image border are extrapolations: there the
-    trend is trusted with weight ``ρ = exp(−d²/2λ²)`` and the conservative fill takes over.
+    ``λ`` (the observed relief's slope correlation length, capped at ``tension_cells``) sets
+    both how far the trend carries a slope (its tension length) and how fast an extrapolation
+    falls back from it: the trend's weight is 1 on interpolated cells (see
+    :func:`interpolated_cells`) and ``ρ = exp(−d²/2λ²)`` on extrapolated ones, smoothed over
+    ``λ`` so the two kinds of cell meet without a seam; the conservative fill takes the rest.
 
     Parameters
     ----------
@@ -310,30 +358,29 @@ def blend_fills(
     region : (R, C) bool
         Unknown cells to fill.
     tension_cells : float
-        ℓ of the trend fill; also the cap on the correlation length (beyond ℓ the trend fill
-        has relaxed to the plane anyway).
+        The cap on ``λ``: the thin plate's reach where the data give no shorter one.
 
     Returns
     -------
     filled : (R, C) float64, 1/metres
-        Observed values kept; ``ρ·trend + (1 − ρ)·conservative`` on ``region``; NaN elsewhere.
+        Observed values kept; ``weight·trend + (1 − weight)·conservative`` on ``region``; NaN
+        elsewhere.
     rho : (R, C) float64
         ``exp(−d²/2λ²)``, the correlation with the nearest data (``d``, cells, to the nearest
-        observed cell; 1 on observed cells): the trend's weight in border-open regions (1 in
-        enclosed holes), and what the uncertainty grows with everywhere.
+        observed cell; 1 on observed cells): what the uncertainty grows with.
     length : float, grid cells
-        λ, the correlation length of the observed relief's gradient.
+        λ.
     """
     length = gradient_correlation_length(w - plane, observed, tension_cells)
-    trend = plane + inpaint_residual(w - plane, observed, region, tension_cells)
-    labels, _ = ndimage.label(~observed)
-    border = np.unique(np.r_[labels[0], labels[-1], labels[:, 0], labels[:, -1]])
-    open_region = region & np.isin(labels, border[border > 0])
+    trend = plane + inpaint_residual(w - plane, observed, region, length)
     rho = np.exp(-0.5 * (ndimage.distance_transform_edt(~observed) / length) ** 2)
-    if open_region.any():
-        conservative = conservative_fill(w, observed, open_region, length)
-        trend = np.where(open_region, rho * trend + (1.0 - rho) * conservative, trend)
-    return trend, rho, length
+    weight = np.where(observed | interpolated_cells(observed, region), 1.0, rho)
+    weight = np.maximum(ndimage.gaussian_filter(weight, length, mode="nearest"), rho)
+    extrapolated = region & (weight < 1.0 - 1e-9)
+    if not extrapolated.any():
+        return trend, rho, length
+    conservative = conservative_fill(w, observed, region, length)
+    return np.where(region, weight * trend + (1.0 - weight) * conservative, trend), rho, length
 
 
 def terrain_mesh(
