@@ -14,10 +14,12 @@ Protocol (the study's, paper-notes "Synthetic ground-truth ablation"):
 * **The study's 12 cases** (:func:`study_cases`): its four height fields — a sinusoidal ridge,
   a crater (depression with a rim), ripples, a smooth step — and its three masks — a centred
   hole, a diagonal shadow, the right third of the columns missing.  The study does not publish
-  their amplitudes and sizes; ours (``STUDY_TERRAINS``) were chosen among randomly drawn
-  variants as those under which the study's own alpha, Poisson and diffusion fills land
-  nearest its table (see ``benchmarks/ablation.py``), so the protocol is checked against the
-  study before it judges anything.
+  their amplitudes and sizes; ours (``STUDY_TERRAINS``) are the combination, among 100 randomly
+  drawn variants (25 per terrain, on this camera and these masks), under which the study's own
+  Poisson and diffusion fills land nearest its table (within 5 % on every metric), so the
+  protocol is checked against the study before it judges anything.  No variant of this
+  straight-down family fragments the alpha shape as much as the study's cases did (its ~780
+  components; ours 180–430 on any combination): alpha stays the one method not reproduced.
 * **The family** (:func:`family_cases`): terrains of six kinds (ridge, crater, ripples, step,
   slope, rocks — amplitudes, wavelengths, positions, orientations and a regional tilt drawn per
   seed) × masks of four kinds (a hole anywhere, a shadow band at any angle, an edge band of
