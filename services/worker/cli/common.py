@@ -39,8 +39,8 @@ def print_summary(report: MetricsReport, out: Path) -> None:
     """Print a one-line summary of a finished job on stderr."""
     pr, res = report.printable, report.resources
     print(
-        f"marsprint: wrote {out}/ — watertight={pr.watertight} volume={pr.volume_mm3} mm³ "
-        f"bbox={pr.bbox_mm} mm in {res.total_seconds} s",
+        f"marsprint: wrote {out}/ — watertight={pr.watertight} volume={pr.volume_mm3:.0f} mm³ "
+        f"size={' × '.join(f'{v:.1f}' for v in pr.bbox_mm)} mm in {res.total_seconds:.2f} s",
         file=sys.stderr,
     )
 
