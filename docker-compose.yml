@@ -19,9 +19,23 @@ x-service-env: &service-env
   MARSPRINT_CORS_ORIGINS: ${MARSPRINT_CORS_ORIGINS:-}
   PYTHONUNBUFFERED: "1"
 
+# Base images are build arguments: Docker Hub's by default; where it is out of reach,
+# `python -m scripts.docker_engine base-images` builds local ones and prints the variables to set.
+x-build-args: &build-args
+  BASE_IMAGE: ${MARSPRINT_BASE_IMAGE:-python:3.11-slim}
+  BUILDER_IMAGE: ${MARSPRINT_BUILDER_IMAGE:-${MARSPRINT_BASE_IMAGE:-python:3.11-slim}}
+
+x-worker-build: &worker-build
+  context: .
+  dockerfile: services/worker/Dockerfile
+  args:
+    <<: *build-args
+    # torch's CPU build comes from PyTorch's CPU wheel index; empty where a wheel directory serves it.
+    TORCH_INDEX_URL: ${MARSPRINT_TORCH_INDEX_URL-https://download.pytorch.org/whl/cpu}
+
 services:
   redis:
-    image: redis:7.2-alpine
+    image: ${MARSPRINT_REDIS_IMAGE:-redis:7.2-alpine}
     # Append-only file, fsync every second: queued jobs and records survive a restart.
     command: ["redis-server", "--appendonly", "yes", "--appendfsync", "everysec"]
     volumes:
@@ -37,6 +51,7 @@ services:
     build:
       context: .
       dockerfile: services/api/Dockerfile
+      args: *build-args
     command: ["python", "-m", "services.api"]
     environment:
       <<: *service-env
@@ -57,9 +72,7 @@ services:
     restart: unless-stopped
 
   worker:
-    build:
-      context: .
-      dockerfile: services/worker/Dockerfile
+    build: *worker-build
     command: ["python", "-m", "celery", "-A", "services.worker.celery_app", "worker", "--queues", "cpu", "--loglevel", "INFO"]
     environment:
       <<: *service-env
@@ -75,9 +88,7 @@ services:
 
   worker-gpu:
     profiles: ["gpu"]
-    build:
-      context: .
-      dockerfile: services/worker/Dockerfile
+    build: *worker-build
     command: ["python", "-m", "celery", "-A", "services.worker.celery_app", "worker", "--queues", "gpu", "--hostname", "gpu@%h", "--loglevel", "INFO"]
     environment:
       <<: *service-env

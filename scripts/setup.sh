@@ -51,8 +51,14 @@ want=$(cat requirements.txt pyproject.toml | sha256sum | cut -d' ' -f1)
 if [ ! -f "$stamp" ] || [ "$(cat "$stamp")" != "$want" ]; then
   echo "setup: creating .venv with pinned requirements" >&2
   [ -x .venv/bin/python ] || "$PY" -m venv .venv
+  # torch's CPU build ("+cpu") is on PyTorch's CPU wheel index, not PyPI: that index is added
+  # unless a local wheel directory (pip's find-links) serves the pin, so such a machine stays offline.
+  torch_index=()
+  .venv/bin/python -m pip install -q --dry-run --ignore-installed --no-deps --no-index \
+    "$(grep -i '^torch==' requirements.txt)" >/dev/null 2>&1 \
+    || torch_index=(--extra-index-url "${MARSPRINT_TORCH_INDEX_URL:-https://download.pytorch.org/whl/cpu}")
   # This machine's pip config names local indexes that may be absent; their warnings are noise.
-  .venv/bin/python -m pip install -q -r requirements.txt 2> >(grep -v "is ignored: it is neither" >&2)
+  .venv/bin/python -m pip install -q "${torch_index[@]}" -r requirements.txt 2> >(grep -v "is ignored: it is neither" >&2)
   # setuptools' editable-install deprecation chatter is shown only if the install fails.
   log=$(mktemp)
   .venv/bin/python -m pip install -q --no-deps --no-build-isolation -e . >"$log" 2>&1 || { cat "$log" >&2; exit 1; }

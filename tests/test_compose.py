@@ -1,25 +1,33 @@
 """docker-compose.yml against the compose specification's rules that matter here, and run.
 
 Static checks need no Docker.  `test_compose_commands_run_as_processes` starts every service's
-command (Redis included) as a local process.  `test_docker_compose_up` is the real thing and runs
-wherever a Docker engine answers; elsewhere it is skipped with the reason.
+command (Redis included) as a local process.  `test_docker_compose_up` is the real thing: it builds
+the images and drives the stack through the API's published port.  It uses the Docker engine that
+answers, else installs and starts a private one, and builds local base images where Docker Hub is
+out of reach (scripts/docker_engine.py); it is skipped only where neither is possible (not root).
 """
 
 from __future__ import annotations
 
+import ast
+import json
+import os
 import re
-import shutil
 import socket
 import subprocess
+import sys
 import time
 import uuid
+from collections.abc import Iterator
+from dataclasses import dataclass
+from importlib.metadata import packages_distributions
 from pathlib import Path
 
 import httpx
 import pytest
 
-from scripts import localrun
-from tests.e2e.helpers import download_mesh, submit, wait_final
+from scripts import docker_engine, image_requirements, localrun
+from tests.e2e.helpers import download_mesh, follow_events, get_job, submit, wait_final, wait_until
 from tests.utils.redis_server import free_port
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -184,43 +192,304 @@ def test_compose_commands_run_as_processes(tmp_path, compose):
             proc.wait(timeout=30)
 
 
-def _docker_engine() -> str | None:
-    """None when `docker compose` can run here, else why not."""
-    if shutil.which("docker") is None:
-        return "no docker CLI"
-    if subprocess.run(["docker", "compose", "version"], capture_output=True).returncode != 0:
-        return "the docker compose plugin is not installed"
-    info = subprocess.run(["docker", "info"], capture_output=True, text=True)
-    if info.returncode != 0:
-        return "no Docker engine answers (" + (info.stderr.strip().splitlines() or ["docker info failed"])[-1] + ")"
-    return None
+def test_compose_builds_from_base_image_arguments(compose):
+    """Both images take their base as a build argument; compose passes Docker Hub's by default."""
+    services = compose["services"]
+    assert services["redis"]["image"] == "${MARSPRINT_REDIS_IMAGE:-redis:7.2-alpine}"
+    for name in ("api", "worker", "worker-gpu"):
+        args = services[name]["build"]["args"]
+        assert args["BASE_IMAGE"] == "${MARSPRINT_BASE_IMAGE:-python:3.11-slim}"
+        dockerfile = (ROOT / services[name]["build"]["dockerfile"]).read_text()
+        assert "ARG BASE_IMAGE=python:3.11-slim" in dockerfile
+        assert re.search(r"(?m)^FROM \$\{BASE_IMAGE\}$", dockerfile), "the final stage runs on the base image"
+        assert re.search(r"(?m)^USER marsprint$", dockerfile) and "HEALTHCHECK" in dockerfile
+    worker = services["worker"]["build"]["args"]
+    assert worker["TORCH_INDEX_URL"] == "${MARSPRINT_TORCH_INDEX_URL-https://download.pytorch.org/whl/cpu}"
 
 
-def test_docker_compose_config_accepts_the_file():
-    reason = _docker_engine()
-    if reason in ("no docker CLI", "the docker compose plugin is not installed"):
-        pytest.skip(f"`docker compose config` unavailable: {reason}")
-    out = subprocess.run(["docker", "compose", "config", "--quiet"], cwd=ROOT, capture_output=True, text=True)
-    assert out.returncode == 0, out.stderr
+def test_dockerignore_keeps_local_state_out_of_the_context():
+    ignored = {line.strip() for line in (ROOT / ".dockerignore").read_text().splitlines()}
+    assert {".venv", ".git", "out", "var", "weights"} <= ignored
+
+
+def _third_party_imports(*packages: str) -> set[str]:
+    """Top-level modules outside the standard library and this repository that ``packages`` import."""
+    names = set()
+    for package in packages:
+        for path in (ROOT / package).rglob("*.py"):
+            for node in ast.walk(ast.parse(path.read_text())):
+                if isinstance(node, ast.Import):
+                    names |= {alias.name.split(".")[0] for alias in node.names}
+                elif isinstance(node, ast.ImportFrom) and node.level == 0 and node.module:
+                    names.add(node.module.split(".")[0])
+    return names - set(sys.stdlib_module_names) - {"services", "shared", "scripts", "__future__"}
+
+
+def _listed(path: Path) -> set[str]:
+    return set(image_requirements.pins(path.read_text()))
+
+
+def test_image_requirement_lists_are_current():
+    assert image_requirements.main(["--check"]) == 0, "run python -m scripts.image_requirements"
+    pinned = image_requirements.pins((ROOT / "requirements.txt").read_text())
+    for path in image_requirements.OUTPUTS.values():
+        for name, line in image_requirements.pins(path.read_text()).items():
+            assert pinned.get(name, line) == line, f"{path.name}: {line} differs from requirements.txt"
+
+
+def test_api_image_list_covers_every_api_import_and_no_pipeline():
+    listed = _listed(ROOT / "requirements-api.txt")
+    assert not {"numpy", "torch", "open3d", "opencv-contrib-python-headless", "scipy", "trimesh"} & listed
+    # kombu's Redis transport imports packaging (the image once lacked it): the extra is followed.
+    assert {"packaging", "redis", "kombu"} <= listed
+    dists = packages_distributions()
+    for module in _third_party_imports("services/api", "shared"):
+        # A bare extension module (manifold3d) is missing from the map: its name is its distribution's.
+        owners = {image_requirements.canonicalize_name(d) for d in dists.get(module, [module])}
+        assert owners & listed, f"the API imports {module} ({owners}), absent from requirements-api.txt"
+
+
+def test_worker_image_list_covers_every_worker_import():
+    listed = _listed(ROOT / "requirements-worker.txt")
+    dists = packages_distributions()
+    # Installed by scripts/setup_extras.sh with --no-deps (see there why), not from the list.
+    extras = {"mc_cnn", "c_libsgm"}
+    for module in _third_party_imports("services/worker", "shared") - extras:
+        # A bare extension module (manifold3d) is missing from the map: its name is its distribution's.
+        owners = {image_requirements.canonicalize_name(d) for d in dists.get(module, [module])}
+        assert owners & listed, f"the worker imports {module} ({owners}), absent from requirements-worker.txt"
+    assert not {"pytest", "mypy", "ruff", "selenium", "schemathesis", "moto"} & listed
+
+
+# --- the real thing: images built, the stack started and driven through its published port -------
+
+#: Short limits so a killed worker's job comes back within the test (the process e2e tests use the
+#: same mechanism): Redis redelivers an unacknowledged job after the visibility timeout, which must
+#: exceed the longest job (the soft time limit plus its kill grace).
+STACK_ENV = {
+    "MARSPRINT_JOB_TIME_LIMIT_S": "60",
+    "MARSPRINT_JOB_KILL_GRACE_S": "5",
+    "MARSPRINT_VISIBILITY_TIMEOUT_S": "75",
+}
+#: Time to a killed worker's job succeeding again: the visibility timeout, Kombu's 10 s restore
+#: cycle, the container's restart and the job itself.
+RESUME_WAIT_S = 75 + 10 + 30 + 60
+
+
+#: Run inside a worker container: SIGKILL the Celery main process (tini's child, PID 1's).
+KILL_WORKER_MAIN = """
+import os, signal
+for pid in filter(str.isdigit, os.listdir("/proc")):
+    try:
+        ppid = open(f"/proc/{pid}/stat").read().rsplit(")", 1)[1].split()[1]
+        if ppid == "1" and b"celery" in open(f"/proc/{pid}/cmdline", "rb").read():
+            os.kill(int(pid), signal.SIGKILL)
+    except (OSError, IndexError):
+        pass
+"""
+
+
+@dataclass
+class ComposeStack:
+    """One compose project on an engine; ``run`` is ``docker compose -p <project> ...``."""
+
+    engine: docker_engine.Engine
+    project: str
+    files: list[Path]
+    env: dict[str, str]
+    base_url: str
+    timings: dict[str, float]
+
+    def run(self, *args: str, timeout: float = 600, check: bool = True) -> subprocess.CompletedProcess[str]:
+        argv = ["docker", "compose", "-p", self.project]
+        for path in self.files:
+            argv += ["-f", str(path)]
+        done = subprocess.run([*argv, *args], cwd=ROOT, env=self.env, capture_output=True, text=True, timeout=timeout)
+        if check and done.returncode != 0:
+            raise AssertionError(
+                f"docker compose {' '.join(args)} failed:\n{done.stdout[-3000:]}\n{done.stderr[-3000:]}"
+            )
+        return done
+
+    def logs(self, service: str) -> str:
+        return self.run("logs", "--no-color", "--tail", "80", service, check=False).stdout
+
+    def ready(self, workers: int, timeout_s: float) -> dict:
+        deadline = time.monotonic() + timeout_s
+        last: object = None
+        while time.monotonic() < deadline:
+            try:
+                last = httpx.get(f"{self.base_url}/readyz", timeout=5).json()
+                if last.get("status") == "ready" and last.get("workers") == workers:
+                    return last
+            except (httpx.HTTPError, ValueError) as exc:
+                last = exc
+            time.sleep(0.5)
+        raise AssertionError(f"not ready with {workers} worker(s) in {timeout_s} s: {last}\n{self.logs('worker')}")
+
+
+def _override(path: Path, private_engine: bool) -> Path:
+    """The test's additions: NASA unreachable from the workers; host-network builds on a private engine."""
+    services: dict = {"worker": {"extra_hosts": ["mars.nasa.gov:127.0.0.1", "mars.jpl.nasa.gov:127.0.0.1"]}}
+    if private_engine:  # its daemon has no default bridge (it never touches the firewall)
+        for name in ("api", "worker", "worker-gpu"):
+            services.setdefault(name, {})["build"] = {"network": "host"}
+    path.write_text(json.dumps({"services": services}))
+    return path
+
+
+@pytest.fixture(scope="module")
+def compose_stack(tmp_path_factory) -> Iterator[ComposeStack]:
+    if not docker_engine.engine_answers(dict(os.environ)) and os.geteuid() != 0:
+        pytest.skip("no Docker engine answers and installing one needs root")
+    timings: dict[str, float] = {}
+    t0 = time.monotonic()
+    with docker_engine.engine() as engine:
+        timings["engine_s"] = time.monotonic() - t0
+        t = time.monotonic()
+        added: list[str] = []
+        env = {**engine.env, **docker_engine.base_image_env(engine.env, added=added), **STACK_ENV}
+        timings["base_images_s"] = time.monotonic() - t
+        port = free_port()
+        env["MARSPRINT_API_PORT"] = str(port)
+        # A private engine keeps its images for the next run under one project name; on a found
+        # engine the project is unique and its images are removed at the end.
+        project = "marsprint-test" if engine.owned else f"marsprint-test-{uuid.uuid4().hex[:6]}"
+        files = [ROOT / "docker-compose.yml", _override(tmp_path_factory.mktemp("compose") / "test.json", engine.owned)]
+        stack = ComposeStack(engine, project, files, env, f"http://127.0.0.1:{port}", timings)
+        try:
+            t = time.monotonic()
+            stack.run("build", timeout=1500)
+            timings["build_s"] = time.monotonic() - t
+            t = time.monotonic()
+            stack.run("up", "--detach", "--no-build", timeout=300)
+            stack.ready(1, 180)
+            timings["ready_s"] = time.monotonic() - t
+            yield stack
+        finally:
+            for name in ("api", "worker"):
+                size = docker_engine.docker(
+                    engine.env, "image", "inspect", "--format", "{{.Size}}", f"{project}-{name}", check=False
+                ).stdout.strip()
+                timings[f"{name}_image_MB"] = int(size or 0) / 1e6
+            down = ["down", "--volumes", "--remove-orphans", "--timeout", "20"]
+            stack.run(*down, *([] if engine.owned else ["--rmi", "local"]), timeout=300, check=False)
+            if not engine.owned and added:  # a found engine keeps none of the base images made for the test
+                docker_engine.docker(engine.env, "image", "rm", *added, check=False)
+            left = docker_engine.docker(
+                engine.env, "ps", "-aq", "--filter", f"label=com.docker.compose.project={project}"
+            )
+            print(f"\ncompose test figures: { {k: round(v, 1) for k, v in timings.items()} }", file=sys.stderr)
+            assert not left.stdout.split(), f"containers left behind: {left.stdout}"
+    if engine.owned:
+        assert not engine.before.differences(docker_engine.HostState.capture()), "the host was not restored"
+
+
+def _worker_containers(stack: ComposeStack) -> list[str]:
+    return stack.run("ps", "--quiet", "worker").stdout.split()
+
+
+def _demo_scene(tmp_path: Path) -> Path:
+    """`make demo`'s pair: the synthetic Mars scene, seed 0."""
+    scene = tmp_path / "scene"
+    from services.worker.cli.main import main as marsprint
+
+    assert marsprint(["synth", "--seed", "0", "-o", str(scene)]) == 0
+    return scene
 
 
 @pytest.mark.e2e
 @pytest.mark.slow
-def test_docker_compose_up(tmp_path):
-    reason = _docker_engine()
-    if reason is not None:
-        print(f"skipping the compose end-to-end test: {reason}")
-        pytest.skip(reason)
-    port = free_port()
-    project = f"marsprint-test-{uuid.uuid4().hex[:6]}"
-    env = {**__import__("os").environ, "MARSPRINT_API_PORT": str(port)}
-    compose = ["docker", "compose", "-p", project]
-    try:
-        subprocess.run([*compose, "up", "--build", "--detach", "--wait"], cwd=ROOT, env=env, check=True, timeout=3600)
-        base = f"http://127.0.0.1:{port}"
-        assert localrun.wait_http(f"{base}/readyz", 180)
-        job = submit(base)
-        assert wait_final(base, job["id"], timeout_s=600)["status"] == "succeeded"
-        assert download_mesh(base, job["id"]).is_watertight
-    finally:
-        subprocess.run([*compose, "down", "-v"], cwd=ROOT, env=env, timeout=600)
+@pytest.mark.timeout(2400)  # a cold run builds the base and service images first (~10 min on 2 cores)
+def test_docker_compose_up(compose_stack, tmp_path):
+    stack, base = compose_stack, compose_stack.base_url
+    assert stack.run("--profile", "gpu", "config", "--quiet").returncode == 0
+
+    # The web page comes from the API container.
+    page = httpx.get(f"{base}/", timeout=10)
+    assert page.status_code == 200 and "marsprint" in page.text and page.headers["content-type"].startswith("text/html")
+
+    # A bad upload is refused with its code.
+    files = {"left": ("l.png", b"not an image", "image/png"), "right": ("r.png", b"x", "image/png")}
+    bad = httpx.post(f"{base}/v1/jobs", files=files, timeout=30)
+    assert bad.status_code == 415 and bad.json()["code"] == "invalid_image", bad.text
+
+    # The demo pair: events to the end, then a watertight print in every format.
+    scene = _demo_scene(tmp_path)
+    t = time.monotonic()
+    upload = {name: (name, (scene / name).read_bytes()) for name in ("left.png", "right.png")}
+    resp = httpx.post(
+        f"{base}/v1/jobs",
+        files={"left": upload["left.png"], "right": upload["right.png"],
+               "calibration": ("calib.json", (scene / "calib.json").read_bytes(), "application/json")},
+        data={"formats": "stl,obj,3mf"},
+        timeout=60,
+    )  # fmt: skip
+    assert resp.status_code == 202, resp.text
+    job = resp.json()
+    events = follow_events(base, job["id"], timeout_s=300)
+    stack.timings["demo_job_s"] = time.monotonic() - t
+    assert events[-1][0] == "succeeded", (events[-3:], stack.logs("worker"))
+    for name in ("printable.stl", "printable.obj", "printable.3mf"):
+        assert download_mesh(base, job["id"], name).is_watertight, name
+
+    # A rover request with NASA unreachable from the workers ends failed with that reason.
+    body = {"source": {"mission": "msl", "sol": 1000, "sclk": "398373245", "camera": "navcam"}}
+    rover = httpx.post(f"{base}/v1/jobs", json=body, timeout=30)
+    assert rover.status_code == 202, rover.text
+    final = wait_final(base, rover.json()["id"], timeout_s=120)
+    assert final["status"] == "failed" and final["error"]["code"] == "source_unreachable", final["error"]
+
+    # Redis restarted with a job queued (no worker running): the job survives on the append-only file.
+    stack.run("stop", "worker")
+    queued = submit(base, seed=3)
+    time.sleep(1.5)  # appendfsync everysec
+    stack.run("restart", "redis")
+    stack.run("start", "worker")
+    final = wait_final(base, queued["id"], timeout_s=180)
+    assert final["status"] == "succeeded" and final["attempts"] == 1, final
+
+    # Two workers, six jobs: each succeeds exactly once.
+    stack.run("up", "--detach", "--no-build", "--no-recreate", "--scale", "worker=2", "worker")
+    stack.ready(2, 180)
+    jobs = [submit(base, seed=20 + i) for i in range(6)]
+    finals = [wait_final(base, j["id"], timeout_s=300) for j in jobs]
+    assert [f["status"] for f in finals] == ["succeeded"] * 6, [f.get("error") for f in finals]
+    assert [f["attempts"] for f in finals] == [1] * 6
+    assert len({f["worker"] for f in finals if f.get("worker")}) == 2, "both workers took part"
+    stack.run("up", "--detach", "--no-build", "--no-recreate", "--scale", "worker=1", "worker")
+    stack.ready(1, 120)
+
+    # The worker's main process SIGKILLed mid-job, from inside its container: the container's
+    # restart policy brings it back, and the job is re-run to success (attempt 2).
+    (container,) = _worker_containers(stack)
+    job = submit(base, width=320, height=240, seed=11)
+    running = wait_until(base, job["id"], lambda j: j["status"] == "running" and j["stage"] is not None, 120)
+    assert running["attempts"] == 1
+    stack.run("exec", "-T", "worker", "python", "-c", KILL_WORKER_MAIN, check=False)  # its container ends with it
+    t = time.monotonic()
+    final = wait_final(base, job["id"], timeout_s=RESUME_WAIT_S)
+    stack.timings["resume_after_kill_s"] = time.monotonic() - t
+    restarts = docker_engine.docker(stack.env, "inspect", "--format", "{{.RestartCount}}", container).stdout
+    assert int(restarts) >= 1, "the restart policy brought the container back"
+    assert final["status"] == "succeeded" and final["attempts"] == 2, (final, stack.logs("worker"))
+    assert download_mesh(base, job["id"]).is_watertight
+
+
+@pytest.mark.e2e
+@pytest.mark.slow
+@pytest.mark.timeout(2400)
+def test_api_image_holds_no_pipeline_and_submits_a_job(compose_stack):
+    """The API image imports the API and submits a job itself; numpy, torch and open3d are absent."""
+    script = (
+        "import importlib.util, json, urllib.request\n"
+        "present = [m for m in ('numpy', 'torch', 'open3d', 'cv2', 'trimesh') if importlib.util.find_spec(m)]\n"
+        "assert not present, present\n"
+        "import services.api.app.main, kombu.transport.redis, packaging\n"
+        "body = json.dumps({'source': {'mission': 'msl', 'sol': 1000, 'sclk': '1', 'camera': 'navcam'}}).encode()\n"
+        "req = urllib.request.Request('http://127.0.0.1:8000/v1/jobs', body, {'Content-Type': 'application/json'})\n"
+        "print(json.load(urllib.request.urlopen(req, timeout=20))['id'])\n"
+    )
+    done = compose_stack.run("exec", "-T", "api", "python", "-c", script)
+    job_id = done.stdout.strip().splitlines()[-1]
+    assert get_job(compose_stack.base_url, job_id)["id"] == job_id
