@@ -267,13 +267,12 @@ def test_worker_image_list_covers_every_worker_import():
 #: same mechanism): Redis redelivers an unacknowledged job after the visibility timeout, which must
 #: exceed the longest job (the soft time limit plus its kill grace).
 STACK_ENV = {
-    "MARSPRINT_JOB_TIME_LIMIT_S": "60",
-    "MARSPRINT_JOB_KILL_GRACE_S": "5",
+    "MARSPRINT_JOB_TIME_LIMIT_S": "40",  # + the default 30 s kill grace: 70 s
     "MARSPRINT_VISIBILITY_TIMEOUT_S": "75",
 }
 #: Time to a killed worker's job succeeding again: the visibility timeout, Kombu's 10 s restore
 #: cycle, the container's restart and the job itself.
-RESUME_WAIT_S = 75 + 10 + 30 + 60
+RESUME_WAIT_S = 75 + 10 + 30 + 40
 
 
 #: Run inside a worker container: SIGKILL the Celery main process (tini's child, PID 1's).
@@ -376,6 +375,8 @@ def compose_stack(tmp_path_factory) -> Iterator[ComposeStack]:
             stack.run(*down, *([] if engine.owned else ["--rmi", "local"]), timeout=300, check=False)
             if not engine.owned and added:  # a found engine keeps none of the base images made for the test
                 docker_engine.docker(engine.env, "image", "rm", *added, check=False)
+            if engine.owned:  # the private engine's cache keeps current images only
+                docker_engine.docker(engine.env, "image", "prune", "--force", check=False)
             left = docker_engine.docker(
                 engine.env, "ps", "-aq", "--filter", f"label=com.docker.compose.project={project}"
             )
@@ -456,7 +457,11 @@ def test_docker_compose_up(compose_stack, tmp_path):
     finals = [wait_final(base, j["id"], timeout_s=300) for j in jobs]
     assert [f["status"] for f in finals] == ["succeeded"] * 6, [f.get("error") for f in finals]
     assert [f["attempts"] for f in finals] == [1] * 6
-    assert len({f["worker"] for f in finals if f.get("worker")}) == 2, "both workers took part"
+    # Each job started once, and both containers took part (compose prefixes a log line with its container).
+    logs = stack.run("logs", "--no-color", "worker").stdout.splitlines()
+    starts = {j["id"]: [line.split("|")[0].strip() for line in logs if f"job {j['id']}: attempt" in line] for j in jobs}
+    assert all(len(where) == 1 for where in starts.values()), starts
+    assert len({where[0] for where in starts.values()}) == 2, starts
     stack.run("up", "--detach", "--no-build", "--no-recreate", "--scale", "worker=1", "worker")
     stack.ready(1, 120)
 
