@@ -313,6 +313,18 @@ class ComposeStack:
     def logs(self, service: str) -> str:
         return self.run("logs", "--no-color", "--tail", "80", service, check=False).stdout
 
+    def healthy(self, services: tuple[str, ...], timeout_s: float) -> None:
+        deadline, states = time.monotonic() + timeout_s, {}
+        while time.monotonic() < deadline:
+            for service in services:
+                for container in self.run("ps", "--quiet", service).stdout.split():
+                    inspect = ["inspect", "--format", "{{.State.Health.Status}}", container]
+                    states[container] = docker_engine.docker(self.env, *inspect).stdout.strip()
+            if states and set(states.values()) == {"healthy"}:
+                return
+            time.sleep(2)
+        raise AssertionError(f"health checks: {states}")
+
     def ready(self, workers: int, timeout_s: float) -> dict:
         deadline = time.monotonic() + timeout_s
         last: object = None
@@ -440,6 +452,9 @@ def test_docker_compose_up(compose_stack, tmp_path):
     assert rover.status_code == 202, rover.text
     final = wait_final(base, rover.json()["id"], timeout_s=120)
     assert final["status"] == "failed" and final["error"]["code"] == "source_unreachable", final["error"]
+
+    # Every service's health check passes (the worker's pings its own Celery node).
+    stack.healthy(("redis", "api", "worker"), timeout_s=120)
 
     # Redis restarted with a job queued (no worker running): the job survives on the append-only file.
     stack.run("stop", "worker")

@@ -7,6 +7,15 @@
 ARG BASE_IMAGE=python:3.11-slim
 ARG BUILDER_IMAGE=${BASE_IMAGE}
 
+# Open3D links libEGL and libGL, pymeshlab's filter plugins libOpenGL: the GL vendor-neutral
+# dispatch libraries (glvnd) are enough to load them, as nothing renders.  Debian's libegl1 and
+# libgl1 depend on Mesa and LLVM (~170 MB), so only their own libraries go to the final image.
+FROM ${BASE_IMAGE} AS glvnd
+RUN apt-get update && apt-get install -y --no-install-recommends libegl1 libgl1 \
+    && mkdir -p /opt/glvnd \
+    && dpkg -L libegl1 libgl1 libglx0 | grep '\.so' | xargs -I{} cp -P {} /opt/glvnd/ \
+    && rm -rf /var/lib/apt/lists/*
+
 FROM ${BUILDER_IMAGE} AS build
 ARG TORCH_INDEX_URL=https://download.pytorch.org/whl/cpu
 ENV PIP_DISABLE_PIP_VERSION_CHECK=1
@@ -26,20 +35,17 @@ COPY scripts/setup_extras.sh ./scripts/setup_extras.sh
 # MC-CNN, libsgm (--no-deps: their declared extras are unused) and the PSMNet weights.
 RUN --mount=type=cache,target=/root/.cache/pip PIP_NO_COMPILE=1 bash scripts/setup_extras.sh \
     && .venv/bin/pip uninstall -y -q pip
-# What no worker loads (~300 MB): torch's C++ headers, tests and test binaries, Open3D's TensorFlow
-# and PyTorch ops (open3d.ml, unused), pymeshlab's tests; wheels' duplicate libraries become links.
+# What no worker loads (~500 MB): the packages' test suites, C/C++ headers and static libraries
+# (nothing is compiled here), browser source maps, torch's test binaries, Open3D's TensorFlow and
+# PyTorch ops (open3d.ml) and GUI resources (nothing renders with Open3D); wheels' duplicate
+# libraries become hard links.  The smoke step below proves the rest suffices.
 RUN site=.venv/lib/python3.11/site-packages \
-    && rm -rf $site/torch/include $site/torch/test $site/pymeshlab/tests \
+    && find $site -depth -type d -name tests -exec rm -rf {} + \
+    && find $site -type f \( -name '*.h' -o -name '*.hpp' -o -name '*.a' -o -name '*.js.map' \) -delete \
+    && rm -rf $site/torch/include $site/torch/test $site/open3d/resources \
         $site/open3d/open3d_tf_ops.so $site/open3d/open3d_torch_ops.so \
     && find $site/torch/bin -type f ! -name torch_shm_manager -delete \
     && { ! command -v hardlink >/dev/null || hardlink -q .venv; }
-# Open3D links libEGL and libGL, pymeshlab's filter plugins libOpenGL: the GL vendor-neutral
-# dispatch libraries (glvnd) are enough to load them, as nothing renders.  Debian's libegl1 and
-# libgl1 depend on Mesa and LLVM (~170 MB), so only their own libraries go to the final image.
-RUN apt-get update && apt-get install -y --no-install-recommends libegl1 libgl1 \
-    && mkdir -p /opt/glvnd \
-    && dpkg -L libegl1 libgl1 libglx0 | grep '\.so' | xargs -I{} cp -P {} /opt/glvnd/ \
-    && rm -rf /var/lib/apt/lists/*
 
 FROM ${BASE_IMAGE}
 # Run-time libraries of the wheels: glvnd (libGLdispatch, libOpenGL) and libX11 under the libEGL,
@@ -48,7 +54,7 @@ FROM ${BASE_IMAGE}
 RUN apt-get update \
     && apt-get install -y --no-install-recommends libglvnd0 libopengl0 libx11-6 libgomp1 libusb-1.0-0 tini \
     && rm -rf /var/lib/apt/lists/* /var/cache/apt/archives/*.deb
-COPY --from=build /opt/glvnd/ /usr/local/lib/glvnd/
+COPY --from=glvnd /opt/glvnd/ /usr/local/lib/glvnd/
 RUN echo /usr/local/lib/glvnd > /etc/ld.so.conf.d/glvnd.conf && ldconfig
 ENV PYTHONDONTWRITEBYTECODE=1 PYTHONUNBUFFERED=1 PATH=/app/.venv/bin:$PATH \
     MARSPRINT_WEIGHTS_DIR=/app/weights
