@@ -339,12 +339,15 @@ class ComposeStack:
         raise AssertionError(f"not ready with {workers} worker(s) in {timeout_s} s: {last}\n{self.logs('worker')}")
 
 
-def _override(path: Path, private_engine: bool) -> Path:
-    """The test's additions: NASA unreachable from the workers; host-network builds on a private engine."""
+def _override(path: Path) -> Path:
+    """The test's additions: NASA unreachable from the workers; builds on the host's network.
+
+    Host-network builds need no engine bridge or NAT (the private engine has neither, as it never
+    touches the firewall), and keep one build cache key for every engine this test runs on.
+    """
     services: dict = {"worker": {"extra_hosts": ["mars.nasa.gov:127.0.0.1", "mars.jpl.nasa.gov:127.0.0.1"]}}
-    if private_engine:  # its daemon has no default bridge (it never touches the firewall)
-        for name in ("api", "worker", "worker-gpu"):
-            services.setdefault(name, {})["build"] = {"network": "host"}
+    for name in ("api", "worker", "worker-gpu"):
+        services.setdefault(name, {})["build"] = {"network": "host"}
     path.write_text(json.dumps({"services": services}))
     return path
 
@@ -366,7 +369,7 @@ def compose_stack(tmp_path_factory) -> Iterator[ComposeStack]:
         # A private engine keeps its images for the next run under one project name; on a found
         # engine the project is unique and its images are removed at the end.
         project = "marsprint-test" if engine.owned else f"marsprint-test-{uuid.uuid4().hex[:6]}"
-        files = [ROOT / "docker-compose.yml", _override(tmp_path_factory.mktemp("compose") / "test.json", engine.owned)]
+        files = [ROOT / "docker-compose.yml", _override(tmp_path_factory.mktemp("compose") / "test.json")]
         stack = ComposeStack(engine, project, files, env, f"http://127.0.0.1:{port}", timings)
         try:
             t = time.monotonic()
