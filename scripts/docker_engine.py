@@ -33,6 +33,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import fcntl
+import json
 import os
 import re
 import shutil
@@ -610,6 +611,15 @@ def base_image_env(env: dict[str, str], cache_dir: Path = CACHE_DIR, added: list
     }
 
 
+#: Services whose images compose builds.
+BUILT_SERVICES = ("api", "worker", "worker-gpu")
+
+
+def host_network_builds() -> dict[str, dict[str, dict[str, str]]]:
+    """Compose override services building on the host's network (needed on the private engine)."""
+    return {name: {"build": {"network": "host"}} for name in BUILT_SERVICES}
+
+
 def main(argv: list[str] | None = None) -> int:
     """``base-images``: print the exports for local base images; ``shell``: a private engine."""
     parser = argparse.ArgumentParser(prog="python -m scripts.docker_engine", description=__doc__.split("\n\n")[0])
@@ -626,6 +636,10 @@ def main(argv: list[str] | None = None) -> int:
                 print("# built on a private engine that is now stopped; run `shell` to use it", file=sys.stderr)
             return 0
         shell_env = {**found.env, **extra}
+        if found.owned:  # its daemon has no bridge: builds use the host's network
+            override = CACHE_DIR / "compose-host-builds.json"
+            override.write_text(json.dumps({"services": host_network_builds()}))
+            shell_env["COMPOSE_FILE"] = f"{ROOT / 'docker-compose.yml'}{os.pathsep}{override}"
         log(f"DOCKER_HOST={shell_env.get('DOCKER_HOST', '(default)')}; exit the shell to stop the engine")
         return subprocess.run([os.environ.get("SHELL", "bash")], env=shell_env, cwd=ROOT).returncode
 

@@ -345,9 +345,8 @@ def _override(path: Path) -> Path:
     Host-network builds need no engine bridge or NAT (the private engine has neither, as it never
     touches the firewall), and keep one build cache key for every engine this test runs on.
     """
-    services: dict = {"worker": {"extra_hosts": ["mars.nasa.gov:127.0.0.1", "mars.jpl.nasa.gov:127.0.0.1"]}}
-    for name in ("api", "worker", "worker-gpu"):
-        services.setdefault(name, {})["build"] = {"network": "host"}
+    services: dict = docker_engine.host_network_builds()
+    services["worker"]["extra_hosts"] = ["mars.nasa.gov:127.0.0.1", "mars.jpl.nasa.gov:127.0.0.1"]
     path.write_text(json.dumps({"services": services}))
     return path
 
