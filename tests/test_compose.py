@@ -27,7 +27,7 @@ import httpx
 import pytest
 
 from scripts import docker_engine, image_requirements, localrun
-from tests.e2e.helpers import download_mesh, follow_events, get_job, submit, wait_final, wait_until
+from tests.e2e.helpers import download_mesh, follow_events, submit, wait_final, wait_until
 from tests.utils.redis_server import free_port
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -514,4 +514,6 @@ def test_api_image_holds_no_pipeline_and_submits_a_job(compose_stack):
     )
     done = compose_stack.run("exec", "-T", "api", "python", "-c", script)
     job_id = done.stdout.strip().splitlines()[-1]
-    assert get_job(compose_stack.base_url, job_id)["id"] == job_id
+    # Queued through the API image's own Celery producer: a worker took it (NASA is unreachable to it).
+    final = wait_final(compose_stack.base_url, job_id, timeout_s=120)
+    assert final["status"] == "failed" and final["error"]["code"] == "source_unreachable", final
