@@ -389,8 +389,10 @@ def compose_stack(tmp_path_factory) -> Iterator[ComposeStack]:
             stack.run(*down, *([] if engine.owned else ["--rmi", "local"]), timeout=300, check=False)
             if not engine.owned and added:  # a found engine keeps none of the base images made for the test
                 docker_engine.docker(engine.env, "image", "rm", *added, check=False)
-            if engine.owned:  # the private engine's cache keeps current images only
+            if engine.owned:  # the private engine's cache keeps current images and a bounded build cache
                 docker_engine.docker(engine.env, "image", "prune", "--force", check=False)
+                classic = {**engine.env, "DOCKER_BUILDKIT": "0"}  # the CLI asks buildx otherwise
+                docker_engine.docker(classic, "builder", "prune", "--force", "--keep-storage", "8GB", check=False)
             left = docker_engine.docker(
                 engine.env, "ps", "-aq", "--filter", f"label=com.docker.compose.project={project}"
             )
