@@ -326,6 +326,8 @@ def start_private_engine(cache_dir: Path = CACHE_DIR) -> Engine:
         "DOCKER_HOST": f"unix://{sock}",
         "DOCKER_CONFIG": str(config_dir),
         "DOCKER_BUILDKIT": "1",
+        # No buildx here: compose's own BuildKit client builds (without this it says so on every build).
+        "COMPOSE_BAKE": "false",
     }
     env.pop("DOCKER_CONTEXT", None)
     engine = Engine(env, True, process, runtime_dir, data_root, before, lock if lock >= 0 else None)
