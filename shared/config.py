@@ -18,7 +18,9 @@ from pydantic_settings import BaseSettings, NoDecode, SettingsConfigDict
 class Settings(BaseSettings):
     """Configuration read from the environment (prefix ``MARSPRINT_``) and an optional ``.env``."""
 
-    model_config = SettingsConfigDict(env_prefix="MARSPRINT_", env_file=".env", extra="ignore")
+    # An empty variable means "not set": compose passes every knob through as ${VAR:-}, and
+    # the default stated here is the only one.
+    model_config = SettingsConfigDict(env_prefix="MARSPRINT_", env_file=".env", extra="ignore", env_ignore_empty=True)
 
     # --- inputs -------------------------------------------------------------------------
     max_image_pixels: int = Field(
