@@ -252,3 +252,44 @@ def test_sigma_is_zero_where_observed_and_grows_into_the_band():
 def test_study_methods_carry_no_sigma(plane_case):
     _, depth = plane_case
     assert complete_surface(depth, CALIB, CompletionMethod.diffusion, PARAMS, CLOUD).sigma is None
+
+
+# --- failure mode of a trend interpolation: a scarp crossing a large interior hole
+
+#: Family case step/hole#7 (held-out seeds): a 0.31 m scarp on a tilted slope runs straight
+#: through a hole of radius 0.33 H.  The thin plate bent it into a ramp (1.13 × diffusion's
+#: Chamfer); the strike-following fill, chosen on the held-out rim, continues it straight.
+SCARP = {"height": 0.30594, "width": 0.09296, "offset": 0.48717, "theta": 0.72876, "tx": 0.14251, "ty": 0.11537}
+BIG_HOLE = {"cu": 0.69326, "cv": 0.47037, "radius": 0.33214}
+
+
+def test_scarp_across_interior_hole_is_not_bent():
+    from benchmarks import ablation_cases as ac
+
+    case = ac.make_case(
+        ac.Spec("step", tuple((k, float(v)) for k, v in SCARP.items())),
+        ac.Spec("hole", tuple((k, float(v)) for k, v in BIG_HOLE.items())),
+    )
+    ours, result = _chamfer(case, CompletionMethod.default)
+    theirs, _ = _chamfer(case, CompletionMethod.diffusion)
+    assert ours <= 1.05 * theirs
+    assert topology_metrics(result.mesh.vertices, result.mesh.faces)["components"] == 1
+
+
+def test_strike_fill_continues_a_straight_scarp_exactly():
+    from services.worker.pipeline.completion.anisotropic import anisotropic_fill, strike_weights
+
+    rows, cols = 40, 50
+    ii, jj = np.mgrid[0:rows, 0:cols].astype(np.float64)
+    values = np.tanh((ii - 20.0) / 3.0)  # constant along the columns: the strike runs along them
+    region = np.hypot(ii - 20, jj - 25) < 10
+    observed = ~region
+    owner = region.astype(np.int64)
+    weights = strike_weights(values, observed, np.where(observed & (np.hypot(ii - 20, jj - 25) < 16), 1, 0), 1)
+    np.testing.assert_allclose(weights[1], [0.0, 1.0, 0.0, 0.0], atol=1e-9)
+    filled = anisotropic_fill(values, observed, region, owner, weights)
+    assert np.abs(filled - values)[region].max() < 1e-3
+    # Isotropic relief keeps the harmonic (isotropic) weights.
+    bowl = (ii - 20.0) ** 2 + (jj - 25.0) ** 2
+    iso = strike_weights(bowl, observed, np.where(observed & (np.hypot(ii - 20, jj - 25) < 16), 1, 0), 1)
+    assert iso[1][0] == pytest.approx(iso[1][1], rel=0.05) and iso[1][2] + iso[1][3] < 0.05

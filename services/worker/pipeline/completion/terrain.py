@@ -40,6 +40,7 @@ import numpy as np
 from scipy import ndimage, sparse
 from scipy.sparse import linalg as sparse_linalg
 
+from services.worker.pipeline.completion.anisotropic import anisotropic_fill, strike_weights
 from services.worker.pipeline.completion.grid import (
     drop_unused_vertices,
     grid_points,
@@ -376,11 +377,81 @@ def blend_fills(
     rho = np.exp(-0.5 * (ndimage.distance_transform_edt(~observed) / length) ** 2)
     weight = np.where(observed | interpolated_cells(observed, region), 1.0, rho)
     weight = np.maximum(ndimage.gaussian_filter(weight, length, mode="nearest"), rho)
-    extrapolated = region & (weight < 1.0 - 1e-9)
-    if not extrapolated.any():
-        return trend, rho, length
-    conservative = conservative_fill(w, observed, region, length)
-    return np.where(region, weight * trend + (1.0 - weight) * conservative, trend), rho, length
+    filled = trend
+    if (region & (weight < 1.0 - 1e-9)).any():
+        conservative = conservative_fill(w, observed, region, length)
+        filled = np.where(region, weight * trend + (1.0 - weight) * conservative, trend)
+    share, strike = strike_share(w, plane, observed, region, length)
+    if strike is not None:
+        filled = np.where(share < 0.5, strike, filled)
+    return filled, rho, length
+
+
+def strike_share(
+    w: FloatArray, plane: FloatArray, observed: BoolArray, region: BoolArray, length: float
+) -> tuple[FloatArray, FloatArray | None]:
+    """Per enclosed hole, the trend or the strike-following fill, whichever predicts held-out data better.
+
+    Around every unknown region enclosed by observations (a hole; regions open to the image
+    border are extrapolations, already blended into the conservative fill with distance) a
+    rim of observed cells ``λ`` wide is hidden; the rim (with the hole) is predicted from the
+    cells left by the trend and by the strike-following fill
+    (:func:`~.anisotropic.anisotropic_fill`, on the residual to the plane), and each one's
+    mean squared error on its hole's rim is measured against the hidden data.  The hole takes
+    the predictor with the smaller error (cross-validated model selection): the thin plate
+    where the relief is curved (the common case, unchanged), the strike-following fill where
+    a straight scarp or ridge crosses the hole and the thin plate would bend it into an
+    overshoot.  No constant: the rim width is λ.
+
+    Parameters
+    ----------
+    w : (R, C) float64, 1/metres
+        Inverse depth on observed cells (others ignored).
+    plane : (R, C) float64, 1/metres
+    observed : (R, C) bool
+    region : (R, C) bool
+    length : float, grid cells
+        λ.
+
+    Returns
+    -------
+    share : (R, C) float64
+        The trend's share, 1 or 0 per connected region (1 off the enclosed holes, and on all of
+        them where hiding the rims would leave less than a quarter of the data).
+    strike : (R, C) float64 or None
+        The strike-following fill from all the data (plane + residual fill), None when every
+        share is 1.
+    """
+    share = np.ones(region.shape)
+    labels, count = ndimage.label(region)
+    open_labels = np.unique(np.r_[labels[0], labels[-1], labels[:, 0], labels[:, -1]])
+    labels = np.where(np.isin(labels, open_labels), 0, labels)
+    _, compact = np.unique(labels, return_inverse=True)
+    labels = compact.reshape(labels.shape) if labels.any() else labels
+    count = int(labels.max())
+    if count == 0:
+        return share, None
+    distance, (ii, jj) = ndimage.distance_transform_edt(labels == 0, return_indices=True)
+    owner = labels[ii, jj]
+    rim = observed & (distance <= max(length, 1.0))
+    kept = observed & ~rim
+    # The predictors need data left to stand on: at least a quarter of the observations.
+    if not rim.any() or kept.sum() < max(3, observed.sum() // 4):
+        return share, None
+    residual = w - plane
+    weights = strike_weights(residual, observed, np.where(rim, owner, 0), count)
+    holes = labels > 0
+    hidden = holes | rim
+    trend = plane + inpaint_residual(residual, kept, hidden, length)
+    strike = plane + anisotropic_fill(residual, kept, hidden, owner, weights)
+    err_trend = np.bincount(owner[rim], weights=((trend - w) ** 2)[rim], minlength=count + 1)
+    err_strike = np.bincount(owner[rim], weights=((strike - w) ** 2)[rim], minlength=count + 1)
+    per_label = np.where(err_strike < err_trend, 0.0, 1.0)
+    per_label[0] = 1.0
+    share = np.where(labels > 0, per_label[labels], 1.0)
+    if not (share < 1.0 - 1e-9).any():
+        return share, None
+    return share, plane + anisotropic_fill(residual, observed, holes, owner, weights)
 
 
 def terrain_mesh(
