@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 from typing import Any
 
@@ -148,7 +149,36 @@ def _ablation_family(data: dict[str, Any]) -> list[str]:
             + ".",
             "",
         ]
+    out += _held_out_lines()
     return out
+
+
+#: Family runs on seeds the method was never looked at on (``--first-seed``), written beside ablation.json.
+HELD_OUT = {"held-out": "ablation_heldout.json", "unseen": "ablation_unseen.json"}
+
+
+def _held_out_lines() -> list[str]:
+    """One line per held-out family run: its bounds on ``default`` and the worst case against diffusion."""
+    results = Path(__file__).resolve().parents[1] / "results"
+    lines = []
+    for label, name in HELD_OUT.items():
+        path = results / name
+        if not path.exists():
+            continue
+        family = json.loads(path.read_text()).get("family") or {}
+        checks = family.get("checks") or {}
+        if not checks:
+            continue
+        first, seeds = family["first_seed"], family["seeds"]
+        vs = checks["vs_diffusion"]
+        lines.append(
+            f"- {label} seeds {first}–{first + seeds - 1} ({family['cases_count']} cases, `--first-seed {first} "
+            f"--seeds {seeds}`): mean Chamfer {checks['mean_chamfer']['value']:.4f}, coverage "
+            f"{checks['mean_coverage']['value']:.3f}, novelty {checks['mean_novelty']['value']:.3f}, CC worst "
+            f"{checks['components']['value']}; worst Chamfer vs diffusion {vs['value']:.3f} ({vs['worst_case']}), "
+            f"{len(vs['cases_over'])} case(s) over {vs['bound']}."
+        )
+    return ["`default` on family seeds it was not developed on:", "", *lines, ""] if lines else []
 
 
 def _plot_ablation(data: dict[str, Any], img_dir: Path) -> str:

@@ -19,6 +19,10 @@ Design (why each step):
   **conservative** fill that carries no slope at all (the nearest observed value, smoothed,
   see :func:`conservative_fill`; the study's diffusion fill done exactly).  So a wide edge
   band over a ridge or a step does not overshoot.
+* A hole enclosed by observations takes the trend or the **strike-following** fill (diffusion
+  along the strike of the rim's relief, :mod:`.anisotropic`), whichever predicts a held-out
+  rim of observed cells ``λ`` wide better (see :func:`strike_share`): a thin plate bends a
+  scarp crossing a large hole into an overshooting ramp, the strike fill continues it straight.
 * Each vertex carries an uncertainty ``σ`` of the same kriging form: ``σ² = s²(1 − ρ(d)²)``,
   ``s`` the observed residual's standard deviation (the relief the data show), converted to
   depth along the ray — 0 on observed cells, growing to the relief's spread far from data.
