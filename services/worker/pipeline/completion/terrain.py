@@ -11,17 +11,17 @@ Design (why each step):
   on top of the plane, every observed cell held fixed — slopes continue smoothly across the
   rim for about ``ℓ``, then the fill relaxes.  A slope is only worth continuing as far as the
   observed slopes stay correlated, so ``ℓ = λ``, the correlation length of the observed
-  relief's gradient, measured per depth map (see :func:`gradient_correlation_length`; capped
+  relief's gradient, measured per depth map (see :func:`.fills.gradient_correlation_length`; capped
   at ``terrain_tension_cells``).  Where data hold the fill on both sides (a hole, a shadow
   strip) the trend is an interpolation and is kept; where the unknown region runs out of the
   image (an edge band) it is an extrapolation, and there the trend is blended, by
   ``ρ(d) = exp(−d² / 2λ²)`` of the distance ``d`` to the nearest observed cell, into a
   **conservative** fill that carries no slope at all (the nearest observed value, smoothed,
-  see :func:`conservative_fill`; the study's diffusion fill done exactly).  So a wide edge
+  see :func:`.fills.conservative_fill`; the study's diffusion fill done exactly).  So a wide edge
   band over a ridge or a step does not overshoot.
 * A hole enclosed by observations takes the trend or the **strike-following** fill (diffusion
   along the strike of the rim's relief, :mod:`.anisotropic`), whichever predicts a held-out
-  rim of observed cells ``λ`` wide better (see :func:`strike_share`): a thin plate bends a
+  rim of observed cells ``λ`` wide better (see :func:`.fills.strike_share`): a thin plate bends a
   scarp crossing a large hole into an overshooting ramp, the strike fill continues it straight.
 * Each vertex carries an uncertainty ``σ`` of the same kriging form: ``σ² = s²(1 − ρ(d)²)``,
   ``s`` the observed residual's standard deviation (the relief the data show), converted to
@@ -41,10 +41,9 @@ from __future__ import annotations
 from typing import Any
 
 import numpy as np
-from scipy import ndimage, sparse
-from scipy.sparse import linalg as sparse_linalg
+from scipy import ndimage
 
-from services.worker.pipeline.completion.anisotropic import anisotropic_fill, strike_weights
+from services.worker.pipeline.completion.fills import blend_fills
 from services.worker.pipeline.completion.grid import (
     drop_unused_vertices,
     grid_points,
@@ -75,9 +74,7 @@ def grid_axis(length: int, stride: int) -> FloatArray:
     return coords if coords[-1] == length - 1 else np.append(coords, length - 1.0)
 
 
-def fit_inverse_depth_plane(
-    u: FloatArray, v: FloatArray, w: FloatArray, *, iterations: int = 3
-) -> FloatArray:
+def fit_inverse_depth_plane(u: FloatArray, v: FloatArray, w: FloatArray, *, iterations: int = 3) -> FloatArray:
     """Robustly fit ``w = a·u + b·v + c`` (a scene plane, in inverse depth).
 
     Parameters
@@ -110,37 +107,6 @@ def fit_inverse_depth_plane(
     return coeffs
 
 
-def grid_laplacian(active: BoolArray) -> sparse.csr_matrix:
-    """Graph Laplacian of the 4-neighbour grid restricted to ``active`` cells.
-
-    Parameters
-    ----------
-    active : (R, C) bool
-
-    Returns
-    -------
-    laplacian : (R·C, R·C) sparse float64
-        ``degree − adjacency`` (natural, Neumann-like boundaries at inactive cells and the
-        image border); rows of inactive cells are empty.
-    """
-    rows, cols = active.shape
-    flat = np.arange(rows * cols).reshape(rows, cols)
-    pairs = []
-    for a, b, ok in (
-        (flat[:, :-1], flat[:, 1:], active[:, :-1] & active[:, 1:]),
-        (flat[:-1, :], flat[1:, :], active[:-1, :] & active[1:, :]),
-    ):
-        pairs.append(np.stack([a[ok], b[ok]], axis=1))
-    edges = np.concatenate(pairs)
-    n = rows * cols
-    adjacency = sparse.coo_matrix(
-        (np.ones(2 * len(edges)), (np.r_[edges[:, 0], edges[:, 1]], np.r_[edges[:, 1], edges[:, 0]])),
-        shape=(n, n),
-    ).tocsr()
-    degree = np.asarray(adjacency.sum(axis=1)).ravel()
-    return (sparse.diags(degree) - adjacency).tocsr()
-
-
 def fill_region(observed: BoolArray, max_distance_cells: float) -> BoolArray:
     """Unknown cells the fill may reach.
 
@@ -161,301 +127,6 @@ def fill_region(observed: BoolArray, max_distance_cells: float) -> BoolArray:
     enclosed = ~observed & ~np.isin(labels, border[border > 0])
     near = ndimage.distance_transform_edt(~observed) <= max_distance_cells
     return np.asarray(enclosed | (~observed & near), dtype=bool)
-
-
-def inpaint_residual(
-    residual: FloatArray, observed: BoolArray, region: BoolArray, tension_cells: float
-) -> FloatArray:
-    """Solve ``(L² + L/ℓ²) r = 0`` on ``region`` with observed cells as boundary values.
-
-    Parameters
-    ----------
-    residual : (R, C) float64
-        Values on observed cells (others ignored).
-    observed : (R, C) bool
-    region : (R, C) bool
-        Unknown cells to solve for.
-    tension_cells : float
-        ℓ, grid cells: below it the fill bends like a thin plate, beyond it it relaxes flat.
-
-    Returns
-    -------
-    filled : (R, C) float64
-        ``residual`` on observed cells, the solution on ``region``, NaN elsewhere.
-    """
-    active = observed | region
-    lap = grid_laplacian(active)
-    system = (lap @ lap + lap / tension_cells**2).tocsr()
-    unknown = np.flatnonzero(region.ravel())
-    known = np.flatnonzero(observed.ravel())
-    out = np.full(residual.size, np.nan)
-    out[known] = residual.ravel()[known]
-    if unknown.size:
-        rhs = -(system[unknown][:, known] @ out[known])
-        # The system is symmetric: a symmetric fill-reducing ordering factorises ~15 % faster.
-        out[unknown] = sparse_linalg.spsolve(system[unknown][:, unknown].tocsc(), rhs, permc_spec="MMD_AT_PLUS_A")
-    return out.reshape(residual.shape)
-
-
-def gradient_correlation_length(residual: FloatArray, observed: BoolArray, max_cells: float) -> float:
-    """Distance over which the observed slope stays predictable: the gradient's correlation length.
-
-    The residual's forward-difference gradient ``g`` is taken on observed cells; along each
-    grid axis ``e`` its autocorrelation ``ρ_e(k) = Σ g(p)·g(p + k e) / Σ |g|²`` (over pairs both
-    observed) is evaluated at doubling lags ``k = 1, 2, 4, …`` and ``λ_e`` is the lag where it
-    falls to ``e^{-1/2}`` (a Gaussian correlation ``exp(−k²/2λ²)``, interpolated in
-    ``(k², ln ρ)``).  The shorter axis wins: a scarp or a ridge crest running along one axis
-    keeps its slope correlated along it, but a fill extrapolating across it must not trust the
-    slope farther than it stays correlated across.
-
-    Parameters
-    ----------
-    residual : (R, C) float64
-        Values on observed cells (others ignored).
-    observed : (R, C) bool
-    max_cells : float
-        Returned when the gradient stays correlated at every lag up to it (or there is no
-        slope at all, e.g. a plane: then the trend and the conservative fill agree anyway).
-
-    Returns
-    -------
-    length : float, grid cells
-        In ``(0, max_cells]``.
-    """
-    r = np.where(observed, residual, 0.0)
-    gx = np.where(observed[:, 1:] & observed[:, :-1], r[:, 1:] - r[:, :-1], np.nan)[:-1, :]
-    gy = np.where(observed[1:, :] & observed[:-1, :], r[1:, :] - r[:-1, :], np.nan)[:, :-1]
-    ok = np.isfinite(gx) & np.isfinite(gy)
-    gx, gy = np.where(ok, gx, 0.0), np.where(ok, gy, 0.0)
-    if not float((gx**2 + gy**2).sum()) > 0:
-        return float(max_cells)
-    threshold = np.exp(-0.5)
-    lengths = []
-    for axis in (0, 1):
-        length = float(max_cells)
-        prev_lag, prev_rho = 0.0, 1.0
-        lag = 1
-        while lag <= min(max_cells, ok.shape[axis] - 1):
-            head = [slice(None), slice(None)]
-            tail = [slice(None), slice(None)]
-            head[axis], tail[axis] = slice(None, -lag), slice(lag, None)
-            a, b = tuple(head), tuple(tail)
-            both = ok[a] & ok[b]
-            num = float((gx[a] * gx[b] + gy[a] * gy[b])[both].sum())
-            den = 0.5 * float(((gx[a] ** 2 + gy[a] ** 2) + (gx[b] ** 2 + gy[b] ** 2))[both].sum())
-            rho = num / den if den > 0 else 0.0
-            if rho < threshold:
-                if rho <= 0.0:
-                    length = prev_lag + (prev_rho - threshold) / (prev_rho - rho) * (lag - prev_lag)
-                else:
-                    # A Gaussian is linear in (k², ln ρ): interpolate there between the two lags.
-                    k0, k1, l0, l1 = prev_lag**2, float(lag) ** 2, np.log(prev_rho), np.log(rho)
-                    length = float(np.sqrt(k0 + (l0 + 0.5) / (l0 - l1) * (k1 - k0)))
-                break
-            prev_lag, prev_rho = float(lag), rho
-            lag *= 2
-        lengths.append(min(length, float(max_cells)))
-    return float(max(min(lengths), 1.0))
-
-
-def conservative_fill(w: FloatArray, observed: BoolArray, region: BoolArray, length_cells: float) -> FloatArray:
-    """Continue the data without carrying any slope: the nearest observed value, smoothed.
-
-    Minimises ``Σ |∇f|² + Σ (f − N)² / (λ·d)`` over ``region`` with observed cells held fixed,
-    ``N`` the value of the nearest observed cell and ``d`` the distance to it.  ``N`` keeps what
-    varies *along* the rim (a tilt along an edge band) and carries nothing *across* it (no
-    overshoot).  What is carried a distance ``d`` through terrain that decorrelates every ``λ``
-    is smoothed over ``sqrt(λ·d)`` (the spread of a ``d/λ``-step random walk of step ``λ``):
-    seams where the nearest cell jumps vanish, ripples are not copied as streaks.
-
-    Parameters
-    ----------
-    w : (R, C) float64
-        Values on observed cells (others ignored).
-    observed : (R, C) bool
-    region : (R, C) bool
-    length_cells : float
-        λ, grid cells.
-
-    Returns
-    -------
-    filled : (R, C) float64
-        ``w`` on observed cells, the solution on ``region``, NaN elsewhere.
-    """
-    distance, (ii, jj) = ndimage.distance_transform_edt(~observed, return_indices=True)
-    nearest = np.where(observed, w, 0.0)[ii, jj]
-    lap = grid_laplacian(observed | region)
-    unknown = np.flatnonzero(region.ravel())
-    known = np.flatnonzero(observed.ravel())
-    out = np.full(w.size, np.nan)
-    out[known] = w.ravel()[known]
-    if unknown.size:
-        screen = 1.0 / (max(length_cells, 1.0) * np.maximum(distance.ravel()[unknown], 1.0))
-        system = (lap[unknown][:, unknown] + sparse.diags(screen)).tocsc()
-        rhs = screen * nearest.ravel()[unknown] - lap[unknown][:, known] @ out[known]
-        out[unknown] = sparse_linalg.spsolve(system, rhs, permc_spec="MMD_AT_PLUS_A")
-    return out.reshape(w.shape)
-
-
-def interpolated_cells(observed: BoolArray, region: BoolArray) -> BoolArray:
-    """Unknown cells held by data on the far side too: an interpolation, not an extrapolation.
-
-    From each cell a ray is cast *away* from its nearest observed cell; the cell is
-    interpolated when the ray meets an observed cell before it leaves the grid (a hole, a
-    shadow strip between two observed sides), extrapolated when it runs out of the image (an
-    edge band, the open end of a strip).
-
-    Parameters
-    ----------
-    observed : (R, C) bool
-    region : (R, C) bool
-        Unknown cells to classify.
-
-    Returns
-    -------
-    interpolated : (R, C) bool
-        True on the interpolated cells of ``region``.
-    """
-    rows, cols = observed.shape
-    _, (ii, jj) = ndimage.distance_transform_edt(~observed, return_indices=True)
-    rr, cc = np.nonzero(region)
-    dr, dc = (rr - ii[rr, cc]).astype(np.float64), (cc - jj[rr, cc]).astype(np.float64)
-    norm = np.hypot(dr, dc)
-    norm[norm == 0] = 1.0
-    dr, dc = dr / norm, dc / norm
-    pr, pc = rr.astype(np.float64), cc.astype(np.float64)
-    hit = np.zeros(rr.size, dtype=bool)
-    alive = np.arange(rr.size)
-    for _ in range(int(np.ceil(np.hypot(rows, cols)))):
-        if alive.size == 0:
-            break
-        pr[alive] += dr[alive]
-        pc[alive] += dc[alive]
-        ri, ci = np.rint(pr[alive]).astype(np.int64), np.rint(pc[alive]).astype(np.int64)
-        inside = (ri >= 0) & (ri < rows) & (ci >= 0) & (ci < cols)
-        met = np.zeros(alive.size, dtype=bool)
-        met[inside] = observed[ri[inside], ci[inside]]
-        hit[alive[met]] = True
-        alive = alive[inside & ~met]
-    out = np.zeros(observed.shape, dtype=bool)
-    out[rr[hit], cc[hit]] = True
-    return out
-
-
-def blend_fills(
-    w: FloatArray, plane: FloatArray, observed: BoolArray, region: BoolArray, tension_cells: float
-) -> tuple[FloatArray, FloatArray, float]:
-    """Fill inverse depth: the trend where data hold it on both sides, the conservative fill far out.
-
-    ``λ`` (the observed relief's slope correlation length, capped at ``tension_cells``) sets
-    both how far the trend carries a slope (its tension length) and how fast an extrapolation
-    falls back from it: the trend's weight is 1 on interpolated cells (see
-    :func:`interpolated_cells`) and ``ρ = exp(−d²/2λ²)`` on extrapolated ones, smoothed over
-    ``λ`` so the two kinds of cell meet without a seam; the conservative fill takes the rest.
-
-    Parameters
-    ----------
-    w : (R, C) float64, 1/metres
-        Inverse depth on observed cells (others ignored).
-    plane : (R, C) float64, 1/metres
-        The robust inverse-depth plane (the trend fill's prior).
-    observed : (R, C) bool
-    region : (R, C) bool
-        Unknown cells to fill.
-    tension_cells : float
-        The cap on ``λ``: the thin plate's reach where the data give no shorter one.
-
-    Returns
-    -------
-    filled : (R, C) float64, 1/metres
-        Observed values kept; ``weight·trend + (1 − weight)·conservative`` on ``region``; NaN
-        elsewhere.
-    rho : (R, C) float64
-        ``exp(−d²/2λ²)``, the correlation with the nearest data (``d``, cells, to the nearest
-        observed cell; 1 on observed cells): what the uncertainty grows with.
-    length : float, grid cells
-        λ.
-    """
-    length = gradient_correlation_length(w - plane, observed, tension_cells)
-    trend = plane + inpaint_residual(w - plane, observed, region, length)
-    rho = np.exp(-0.5 * (ndimage.distance_transform_edt(~observed) / length) ** 2)
-    weight = np.where(observed | interpolated_cells(observed, region), 1.0, rho)
-    weight = np.maximum(ndimage.gaussian_filter(weight, length, mode="nearest"), rho)
-    filled = trend
-    if (region & (weight < 1.0 - 1e-9)).any():
-        conservative = conservative_fill(w, observed, region, length)
-        filled = np.where(region, weight * trend + (1.0 - weight) * conservative, trend)
-    share, strike = strike_share(w, plane, observed, region, length)
-    if strike is not None:
-        filled = np.where(share < 0.5, strike, filled)
-    return filled, rho, length
-
-
-def strike_share(
-    w: FloatArray, plane: FloatArray, observed: BoolArray, region: BoolArray, length: float
-) -> tuple[FloatArray, FloatArray | None]:
-    """Per enclosed hole, the trend or the strike-following fill, whichever predicts held-out data better.
-
-    Around every unknown region enclosed by observations (a hole; regions open to the image
-    border are extrapolations, already blended into the conservative fill with distance) a
-    rim of observed cells ``λ`` wide is hidden; the rim (with the hole) is predicted from the
-    cells left by the trend and by the strike-following fill
-    (:func:`~.anisotropic.anisotropic_fill`, on the residual to the plane), and each one's
-    mean squared error on its hole's rim is measured against the hidden data.  The hole takes
-    the predictor with the smaller error (cross-validated model selection): the thin plate
-    where the relief is curved (the common case, unchanged), the strike-following fill where
-    a straight scarp or ridge crosses the hole and the thin plate would bend it into an
-    overshoot.  No constant: the rim width is λ.
-
-    Parameters
-    ----------
-    w : (R, C) float64, 1/metres
-        Inverse depth on observed cells (others ignored).
-    plane : (R, C) float64, 1/metres
-    observed : (R, C) bool
-    region : (R, C) bool
-    length : float, grid cells
-        λ.
-
-    Returns
-    -------
-    share : (R, C) float64
-        The trend's share, 1 or 0 per connected region (1 off the enclosed holes, and on all of
-        them where hiding the rims would leave less than a quarter of the data).
-    strike : (R, C) float64 or None
-        The strike-following fill from all the data (plane + residual fill), None when every
-        share is 1.
-    """
-    share = np.ones(region.shape)
-    labels, count = ndimage.label(region)
-    open_labels = np.unique(np.r_[labels[0], labels[-1], labels[:, 0], labels[:, -1]])
-    labels = np.where(np.isin(labels, open_labels), 0, labels)
-    _, compact = np.unique(labels, return_inverse=True)
-    labels = compact.reshape(labels.shape) if labels.any() else labels
-    count = int(labels.max())
-    if count == 0:
-        return share, None
-    distance, (ii, jj) = ndimage.distance_transform_edt(labels == 0, return_indices=True)
-    owner = labels[ii, jj]
-    rim = observed & (distance <= max(length, 1.0))
-    kept = observed & ~rim
-    # The predictors need data left to stand on: at least a quarter of the observations.
-    if not rim.any() or kept.sum() < max(3, observed.sum() // 4):
-        return share, None
-    residual = w - plane
-    weights = strike_weights(residual, observed, np.where(rim, owner, 0), count)
-    holes = labels > 0
-    hidden = holes | rim
-    trend = plane + inpaint_residual(residual, kept, hidden, length)
-    strike = plane + anisotropic_fill(residual, kept, hidden, owner, weights)
-    err_trend = np.bincount(owner[rim], weights=((trend - w) ** 2)[rim], minlength=count + 1)
-    err_strike = np.bincount(owner[rim], weights=((strike - w) ** 2)[rim], minlength=count + 1)
-    per_label = np.where(err_strike < err_trend, 0.0, 1.0)
-    per_label[0] = 1.0
-    share = np.where(labels > 0, per_label[labels], 1.0)
-    if not (share < 1.0 - 1e-9).any():
-        return share, None
-    return share, plane + anisotropic_fill(residual, observed, holes, owner, weights)
 
 
 def terrain_mesh(
