@@ -1,13 +1,14 @@
-"""Pydantic schemas shared by the API, the worker and the pipeline.
+"""The job service's schemas: requests, job records, task payloads (the HTTP and Celery contract).
 
-One module, one family of names: ``Calibration``; ``JobOptions``; ``JobCreate``/``JobPublic``
-(added by the service); ``MetricsReport``.  Task payloads are sent as
-``model_dump(mode="json")`` and re-validated with ``model_validate`` on the worker side.
+One module, one family of names: ``JobCreate``/``JobUpload`` (requests), ``JobPublic`` and its
+links (records), ``TaskPayload`` (the Celery message, sent as ``model_dump(mode="json")`` and
+re-validated with ``model_validate`` on the worker side).  What a user may set for a job
+(``JobOptions``, ``Calibration``) is :mod:`shared.schemas.options`; the metrics report is
+:mod:`shared.report`.
 """
 
 from __future__ import annotations
 
-import math
 from datetime import datetime
 from enum import StrEnum
 from typing import Annotated, Any
@@ -18,250 +19,12 @@ from pydantic import (
     BeforeValidator,
     ConfigDict,
     Field,
-    ValidationError,
     WithJsonSchema,
     field_validator,
     model_validator,
 )
 
-from shared.errors import CalibrationError, validation_problems
-
-
-class StereoMethod(StrEnum):
-    """Stereo matchers a job can ask for."""
-
-    sgbm = "sgbm"
-    sgbm_wls = "sgbm-wls"
-    #: our tuned classical matcher (calibrated range, left-right check, sub-pixel, fill)
-    sgbm_refined = "sgbm-refined"
-    raft = "raft"
-    raft_realtime = "raft-realtime"
-    psmnet = "psmnet"
-    mccnn = "mccnn"
-
-
-class CompletionMethod(StrEnum):
-    """Surface-completion strategies (``default`` names the recommended one)."""
-
-    alpha = "alpha"
-    poisson = "poisson"
-    hybrid = "hybrid"
-    diffusion = "diffusion"
-    #: our method: observed depth kept, holes filled by a smooth membrane in the image grid
-    terrain = "terrain"
-    default = "default"
-
-    def resolved(self) -> CompletionMethod:
-        """Return the concrete method ``default`` stands for."""
-        return CompletionMethod.terrain if self is CompletionMethod.default else self
-
-
-class PrintMode(StrEnum):
-    """How the completed surface is turned into a printable solid."""
-
-    solid = "solid"
-    voxel = "voxel"
-
-
-class OutputFormat(StrEnum):
-    """Printable mesh formats."""
-
-    stl = "stl"
-    obj = "obj"
-    threemf = "3mf"
-
-
-class Calibration(BaseModel):
-    """Rectified pinhole stereo calibration (the study's JSON format).
-
-    ``fx, fy, cx, cy`` in pixels at ``width`` × ``height``; ``baseline_m`` in metres.
-    Middlebury's ``ndisp`` (disparity search range, pixels) and ``doffs`` (x-offset of the
-    principal points, pixels; depth = fx·B/(d + doffs)) are optional.
-    """
-
-    model_config = ConfigDict(
-        extra="ignore",
-        frozen=True,
-        json_schema_extra={
-            "examples": [
-                {
-                    "fx": 452.67,
-                    "fy": 452.67,
-                    "cx": 320.0,
-                    "cy": 240.0,
-                    "baseline_m": 0.2432,
-                    "width": 640,
-                    "height": 480,
-                }
-            ]
-        },
-    )
-
-    fx: float = Field(gt=0, description="Focal length along x, pixels.", examples=[452.67])
-    fy: float = Field(gt=0, description="Focal length along y, pixels.", examples=[452.67])
-    cx: float = Field(description="Principal point x, pixels.", examples=[320.0])
-    cy: float = Field(description="Principal point y, pixels.", examples=[240.0])
-    baseline_m: float = Field(gt=0, description="Stereo baseline, metres.", examples=[0.2432])
-    width: int = Field(gt=0, description="Image width the intrinsics refer to, pixels.")
-    height: int = Field(gt=0, description="Image height the intrinsics refer to, pixels.")
-    ndisp: int | None = Field(default=None, gt=0, description="Disparity search range, pixels.")
-    doffs: float = Field(default=0.0, description="Principal-point x offset, pixels.")
-
-    @field_validator("fx", "fy", "cx", "cy", "baseline_m", "doffs")
-    @classmethod
-    def _finite(cls, v: float) -> float:
-        if not math.isfinite(v):
-            raise ValueError("must be a finite number")
-        return v
-
-    @model_validator(mode="after")
-    def _principal_point_near_image(self) -> Calibration:
-        # A principal point far outside the frame means the JSON belongs to another image size.
-        if not (-self.width <= self.cx <= 2 * self.width and -self.height <= self.cy <= 2 * self.height):
-            raise ValueError(
-                f"principal point ({self.cx}, {self.cy}) is far outside a {self.width}x{self.height} image"
-            )
-        return self
-
-    @classmethod
-    def parse(cls, data: Any) -> Calibration:
-        """Validate a mapping, raising :class:`CalibrationError` naming every bad key."""
-        if not isinstance(data, dict):
-            raise CalibrationError("calibration must be a JSON object", got=type(data).__name__)
-        try:
-            return cls.model_validate(data)
-        except ValidationError as exc:
-            problems = validation_problems(exc.errors(), "calibration")
-            raise CalibrationError("calibration is invalid: " + "; ".join(problems), problems=problems) from None
-
-    def rescaled(self, width: int, height: int) -> Calibration:
-        """Return the calibration for the same camera resampled to ``width`` × ``height``."""
-        sx, sy = width / self.width, height / self.height
-        return self.model_copy(
-            update={
-                "fx": self.fx * sx,
-                "fy": self.fy * sy,
-                "cx": (self.cx + 0.5) * sx - 0.5,
-                "cy": (self.cy + 0.5) * sy - 0.5,
-                "width": width,
-                "height": height,
-                "ndisp": None if self.ndisp is None else max(1, math.ceil(self.ndisp * sx)),
-                "doffs": self.doffs * sx,
-            }
-        )
-
-
-#: The study's fixed calibration (every pair, 640×480).
-STUDY_CALIBRATION = Calibration(fx=452.67, fy=452.67, cx=320.0, cy=240.0, baseline_m=0.2432, width=640, height=480)
-
-
-#: Farthest depth kept for raw rover frames when the user sets none, metres.  The study's 10 m
-#: suits its fixed calibration; rectified Navcam depth stays usable (≤ 0.5 m error at 0.25 px)
-#: to about 25 m, and a mast view's ground runs well past 10 m.
-RAW_FRAMES_DEPTH_MAX_M = 25.0
-
-
-class JobOptions(BaseModel):
-    """What a user can choose for one reconstruction: each default and bound is stated here only.
-
-    The pipeline's parameter models (``PrintParams``, ``CloudParams``) take these values; the
-    CLI's flags carry the same names (``--print-size-mm`` …), and so do the report's keys.
-    """
-
-    model_config = ConfigDict(
-        extra="forbid",
-        frozen=True,
-        json_schema_extra={"examples": [{"stereo": "sgbm-refined", "print_mode": "solid", "formats": ["stl"]}]},
-    )
-
-    stereo: StereoMethod = Field(
-        default=StereoMethod.sgbm_refined,
-        description="Stereo matcher. Default sgbm-refined: the most accurate method that needs no GPU or weights.",
-        examples=["sgbm-refined"],
-    )
-    completion: CompletionMethod = Field(
-        default=CompletionMethod.default,
-        description="Surface completion strategy. Default `default` (= terrain): keeps every measured depth and "
-        "fills holes smoothly.",
-        examples=["default"],
-    )
-    print_mode: PrintMode = Field(
-        default=PrintMode.solid,
-        description="How the surface becomes a printable solid. Default solid: a terrain tile with walls and a "
-        "flat base, closed by construction; voxel is the study's voxel repair.",
-        examples=["solid"],
-    )
-    print_size_mm: float = Field(
-        default=120.0,
-        ge=10.0,
-        le=1000.0,
-        description="Longest horizontal side of the print, mm. Default 120 mm fits common 200 mm beds with margin; "
-        "10 mm is about the smallest legible relief on a 0.4 mm nozzle.",
-    )
-    base_thickness_mm: float = Field(
-        default=3.0,
-        ge=0.5,
-        le=50.0,
-        description="Thickness of the flat base under the lowest point, mm. Default 3 mm: stiff enough not to "
-        "warp in PLA.",
-    )
-    vertical_exaggeration: float = Field(
-        default=1.0,
-        ge=0.1,
-        le=10.0,
-        description="Factor applied to heights above the base. Default 1: true relief, so shapes compare.",
-    )
-    formats: list[OutputFormat] = Field(
-        default_factory=lambda: [OutputFormat.stl, OutputFormat.obj, OutputFormat.threemf],
-        min_length=1,
-        description="Printable mesh formats to write. Default all three: STL for slicers, OBJ and 3MF keep the "
-        "observed/inferred colours.",
-    )
-    max_disparity: int | None = Field(
-        default=None,
-        gt=0,
-        le=1024,
-        description="Upper bound of the disparity search, pixels. Default none: derived from the calibration and "
-        "the depth range.",
-    )
-    depth_min_m: float = Field(default=0.05, gt=0, description="Nearest depth kept, metres. Default 0.05 (the study).")
-    depth_max_m: float = Field(
-        default=10.0,
-        gt=0,
-        description="Farthest depth kept, metres. Default 10 (the study: beyond it Navcam depth error exceeds 1 m); "
-        f"raw rover frames default to {RAW_FRAMES_DEPTH_MAX_M:g} when it is not set.",
-    )
-    voxel_resolution: int = Field(
-        default=220,
-        ge=32,
-        le=512,
-        description="Voxel route: cells along the longest side. Default 220 (the study); below 32 relief is lost, "
-        "above 512 memory grows past a worker's share.",
-    )
-    raft_iters: int | None = Field(
-        default=None,
-        ge=1,
-        le=64,
-        description="RAFT-Stereo GRU iterations. Default none: the checkpoint's own (32; realtime 7).",
-    )
-
-    @field_validator("formats")
-    @classmethod
-    def _unique_formats(cls, v: list[OutputFormat]) -> list[OutputFormat]:
-        return list(dict.fromkeys(v))
-
-    @model_validator(mode="after")
-    def _depth_range(self) -> JobOptions:
-        if self.depth_max_m <= self.depth_min_m:
-            raise ValueError("depth_max_m must exceed depth_min_m")
-        return self
-
-    def for_raw_frames(self) -> JobOptions:
-        """Return these options for raw rover frames: ``depth_max_m`` defaults to 25 m when not set."""
-        if "depth_max_m" in self.model_fields_set:
-            return self
-        return self.model_copy(update={"depth_max_m": RAW_FRAMES_DEPTH_MAX_M})
-
+from shared.schemas.options import JobOptions, StereoMethod
 
 # --- the job service ----------------------------------------------------------------------
 # Names below are the public contract of the HTTP API (openapi/openapi.json is generated
