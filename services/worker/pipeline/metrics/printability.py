@@ -6,6 +6,7 @@ from typing import Any
 
 import numpy as np
 
+from services.worker.pipeline.geometry.distance import point_mesh_distance
 from services.worker.pipeline.geometry.mesh import terrain_inferred_fraction
 from services.worker.pipeline.geometry.verdict import check_printable
 from services.worker.pipeline.types import Mesh
@@ -72,18 +73,9 @@ def repair_deviation(measured_mm: np.ndarray, printable: Mesh) -> dict[str, floa
         within half a nozzle width of the print surface) and ``n_measured``; zeros when
         nothing was measured.
     """
-    import open3d as o3d
-
     if measured_mm.shape[0] == 0 or printable.n_faces == 0:
         return {"mean_mm": 0.0, "p95_mm": 0.0, "max_mm": 0.0, "within_0_5mm": 0.0, "n_measured": 0}
-    # Embree's point-to-triangle distance: exact, and ~0.1 s for 10⁵ points on 10⁵ faces.
-    scene = o3d.t.geometry.RaycastingScene()
-    scene.add_triangles(
-        o3d.core.Tensor.from_numpy(np.ascontiguousarray(printable.vertices, dtype=np.float32)),
-        o3d.core.Tensor.from_numpy(np.ascontiguousarray(printable.faces, dtype=np.uint32)),
-    )
-    query = o3d.core.Tensor.from_numpy(np.ascontiguousarray(measured_mm, dtype=np.float32))
-    dist = scene.compute_distance(query).numpy().astype(np.float64)
+    dist = point_mesh_distance(measured_mm, printable.vertices, printable.faces)
     return {
         "mean_mm": float(dist.mean()),
         "p95_mm": float(np.percentile(dist, 95)),

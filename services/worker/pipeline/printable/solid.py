@@ -12,6 +12,7 @@ from scipy import sparse
 from scipy.sparse.linalg import spsolve
 
 from services.worker.pipeline.checks import check_shape
+from services.worker.pipeline.geometry.heightfield import heightfield_layout
 from services.worker.pipeline.geometry.raster import rasterize_top
 from services.worker.pipeline.geometry.transform import affine, apply_transform
 from services.worker.pipeline.geometry.verdict import check_printable
@@ -201,20 +202,8 @@ def heightfield_solid(heights: FloatArray, cell: float) -> tuple[FloatArray, Int
         raise DegenerateGeometryError("height grid needs ≥ 2×2 finite nodes above the base", shape=heights.shape)
     jj, ii = np.meshgrid(np.arange(nx), np.arange(ny))
     top = np.column_stack([jj.ravel() * cell, ii.ravel() * cell, heights.ravel()])
-    idx = np.arange(ny * nx).reshape(ny, nx)
-    v00, v01 = idx[:-1, :-1].ravel(), idx[:-1, 1:].ravel()
-    v10, v11 = idx[1:, :-1].ravel(), idx[1:, 1:].ravel()
-    top_faces = np.concatenate([np.column_stack([v00, v01, v11]), np.column_stack([v00, v11, v10])])
-    # Border nodes counter-clockwise seen from above, each corner once.
-    loop = np.concatenate([idx[0, :-1], idx[:-1, -1], idx[-1, :0:-1], idx[:0:-1, 0]])
-    n_top, n_loop = ny * nx, loop.size
+    faces, loop = heightfield_layout(ny, nx)
     bottom = top[loop] * np.array([1.0, 1.0, 0.0])
     centre = np.array([[(nx - 1) * cell / 2, (ny - 1) * cell / 2, 0.0]])
-    a, b = loop, np.roll(loop, -1)
-    a_low = n_top + np.arange(n_loop)
-    b_low = np.roll(a_low, -1)
-    walls = np.concatenate([np.column_stack([a, a_low, b]), np.column_stack([b, a_low, b_low])])
-    base = np.column_stack([np.full(n_loop, n_top + n_loop), b_low, a_low])
     vertices = np.concatenate([top, bottom, centre])
-    faces = np.concatenate([top_faces, walls, base]).astype(np.int64)
     return vertices, faces

@@ -1,0 +1,69 @@
+"""Exact point-to-mesh distance: both paths against brute force over every triangle."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import trimesh
+
+from services.worker.pipeline.geometry.distance import point_mesh_distance, point_triangle_distance
+from services.worker.pipeline.geometry.heightfield import heightfield_grid
+from services.worker.pipeline.printable.solid import heightfield_solid
+
+
+def brute_force(points: np.ndarray, vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    tri = vertices[faces]
+    return np.array([point_triangle_distance(np.broadcast_to(p, (len(faces), 3)), tri).min() for p in points])
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_point_triangle_distance_is_a_lower_bound_attained_by_dense_samples(seed: int) -> None:
+    rng = np.random.default_rng(seed)
+    tri = rng.normal(size=(100, 3, 3))
+    tri[:5, 2] = tri[:5, 0] + 0.5 * (tri[:5, 1] - tri[:5, 0])  # degenerate (collinear) triangles
+    points = rng.normal(size=(100, 3)) * 2
+    exact = point_triangle_distance(points, tri)
+    u = rng.random((20000, 2))
+    flip = u.sum(axis=1) > 1
+    u[flip] = 1 - u[flip]
+    samples = tri[:, None, 0] + u[None, :, :1] * (tri[:, None, 1] - tri[:, None, 0])
+    samples = samples + u[None, :, 1:] * (tri[:, None, 2] - tri[:, None, 0])
+    sampled = np.linalg.norm(samples - points[:, None], axis=2).min(axis=1)
+    assert np.all(sampled >= exact - 1e-12)
+    assert np.all(sampled - exact < 0.05)
+
+
+@pytest.mark.parametrize("seed", range(5))
+def test_height_grid_solid_matches_brute_force_everywhere(seed: int) -> None:
+    rng = np.random.default_rng(seed)
+    ny, nx = rng.integers(2, 14, size=2)
+    heights = 1.0 + rng.uniform(0, 4, size=(ny, nx))
+    vertices, faces = heightfield_solid(heights, cell=0.7)
+    assert heightfield_grid(vertices, faces) is not None
+    lo, hi = vertices.min(axis=0) - 3.0, vertices.max(axis=0) + 3.0
+    # Around the solid, inside it, and close to the top surface (the metric's usual case).
+    near = vertices[rng.integers(0, len(vertices), 100)] + rng.normal(0, 0.05, (100, 3))
+    points = np.concatenate([rng.uniform(lo, hi, size=(300, 3)), near])
+    exact = brute_force(points, vertices, faces)
+    np.testing.assert_allclose(point_mesh_distance(points, vertices, faces), exact, atol=1e-9)
+
+
+def test_other_meshes_take_the_general_path_and_match_brute_force() -> None:
+    rng = np.random.default_rng(0)
+    sphere = trimesh.creation.icosphere(2)
+    box = trimesh.creation.box(extents=(30.0, 2.0, 1.0))  # long thin triangles: bisected
+    for mesh in (sphere, box):
+        vertices, faces = np.asarray(mesh.vertices, float), np.asarray(mesh.faces, np.int64)
+        assert heightfield_grid(vertices, faces) is None
+        points = rng.normal(size=(200, 3)) * np.ptp(vertices, axis=0)
+        np.testing.assert_allclose(
+            point_mesh_distance(points, vertices, faces), brute_force(points, vertices, faces), atol=1e-9
+        )
+
+
+def test_a_moved_grid_vertex_is_not_taken_for_a_height_grid() -> None:
+    vertices, faces = heightfield_solid(np.full((4, 5), 2.0), cell=1.0)
+    vertices[3, 0] += 0.25
+    assert heightfield_grid(vertices, faces) is None
+    points = np.array([[3.2, 0.1, 2.3], [-1.0, -1.0, 0.5]])
+    np.testing.assert_allclose(point_mesh_distance(points, vertices, faces), brute_force(points, vertices, faces))
