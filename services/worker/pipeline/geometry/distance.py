@@ -91,7 +91,7 @@ def _height_grid_distance(points: FloatArray, grid: HeightGrid) -> FloatArray:
     # Base rectangle and the four vertical corner edges.
     out_x = np.maximum(np.maximum(-px, px - width), 0.0)
     out_y = np.maximum(np.maximum(-py, py - depth), 0.0)
-    best = np.sqrt(out_x**2 + out_y**2 + pz**2)
+    best: FloatArray = np.sqrt(out_x**2 + out_y**2 + pz**2)
     for cx, cy, hc in ((0.0, 0.0, h[0, 0]), (width, 0.0, h[0, -1]), (0.0, depth, h[-1, 0]), (width, depth, h[-1, -1])):
         dz = pz - np.clip(pz, 0.0, hc)
         best = np.minimum(best, np.sqrt((px - cx) ** 2 + (py - cy) ** 2 + dz**2))
