@@ -16,6 +16,7 @@ import redis
 
 from shared.jobs import JobRecord, JobStore
 from tests.e2e.conftest import Stack
+from tests.e2e.helpers import poll
 
 #: Lease knobs of the fault stacks: a worker silent for 3 s is lost (heartbeat every 1 s).
 LEASE_ENV = {"MARSPRINT_WORKER_HEARTBEAT_S": "1", "MARSPRINT_JOB_LEASE_S": "3"}
@@ -36,14 +37,7 @@ def record(stack: Stack, job_id: str) -> JobRecord:
 
 def wait_record(stack: Stack, job_id: str, predicate, timeout_s: float = 120, poll_s: float = 0.05) -> JobRecord:
     """Poll the record until ``predicate(record)`` holds; fail with the record after ``timeout_s``."""
-    deadline = time.monotonic() + timeout_s
-    while True:
-        rec = record(stack, job_id)
-        if predicate(rec):
-            return rec
-        if time.monotonic() > deadline:
-            raise AssertionError(f"job {job_id} stuck: {rec}")
-        time.sleep(poll_s)
+    return poll(lambda: record(stack, job_id), predicate, f"job {job_id}", timeout_s, poll_s)
 
 
 def runner(stack: Stack, rec: JobRecord, names: list[str]) -> str:

@@ -5,11 +5,15 @@ from __future__ import annotations
 import io
 import json
 import time
+from collections.abc import Callable
+from typing import TypeVar
 
 import httpx
 import trimesh
 
 from tests.utils.stereo import pair_bytes
+
+T = TypeVar("T")
 
 #: Small, fast jobs: 160 x 120 pair, solid print, STL only.
 FAST = {"print_mode": "solid", "formats": "stl", "print_size_mm": "60"}
@@ -33,15 +37,20 @@ def get_job(base_url: str, job_id: str) -> dict:
     return resp.json()
 
 
-def wait_until(base_url: str, job_id: str, predicate, timeout_s: float = 120, poll_s: float = 0.05) -> dict:
+def poll(read: Callable[[], T], predicate: Callable[[T], bool], what: str, timeout_s: float, poll_s: float) -> T:
+    """Call ``read`` until ``predicate`` holds of its value; fail naming ``what`` after ``timeout_s``."""
     deadline = time.monotonic() + timeout_s
     while True:
-        job = get_job(base_url, job_id)
-        if predicate(job):
-            return job
+        value = read()
+        if predicate(value):
+            return value
         if time.monotonic() > deadline:
-            raise AssertionError(f"job {job_id} stuck: {job}")
+            raise AssertionError(f"{what} stuck: {value}")
         time.sleep(poll_s)
+
+
+def wait_until(base_url: str, job_id: str, predicate, timeout_s: float = 120, poll_s: float = 0.05) -> dict:
+    return poll(lambda: get_job(base_url, job_id), predicate, f"job {job_id}", timeout_s, poll_s)
 
 
 def wait_final(base_url: str, job_id: str, timeout_s: float = 120) -> dict:
