@@ -1,6 +1,11 @@
 """One default job's cost: warm in-process time per stage, the CLI as a whole process, peak memory.
 
     python -m benchmarks.job_speed [--repeats 5] [--cold 3] [--out JSON]
+    python -m benchmarks.job_speed --baseline /tmp/base-checkout [--repeats 5] [--cold 5]
+
+With ``--baseline`` (a checkout of an earlier commit, e.g. ``git archive a3b0b69``) both trees
+are measured in the same run, each in its own fresh interpreter, baseline first, and the pair is
+written to ``benchmarks/results/job_speed.json`` (rendered in docs/BENCHMARKS.md, section 6).
 
 1. **Warm job**: the default 640 × 480 job on the synthetic demo scene (seed 0), run
    ``--repeats`` times in one process after one untimed warm-up (a worker serves many jobs per
@@ -141,12 +146,43 @@ def _has_flag(flag: str) -> bool:
     return any(flag in action.option_strings for action in sub._actions)
 
 
+def compare(baseline: Path, repeats: int, cold: int) -> dict[str, Any]:
+    """Measure a baseline checkout and this tree in the same run, each in a fresh interpreter."""
+    here = Path(__file__).resolve().parents[1]
+    out: dict[str, Any] = {}
+    for label, tree in (("baseline", baseline.resolve()), ("current", here)):
+        with tempfile.TemporaryDirectory(prefix="marsprint-jobspeed-") as name:
+            target = Path(name) / "figures.json"
+            env = {**os.environ, "PYTHONPATH": str(tree)}
+            cmd = [sys.executable, str(Path(__file__).resolve()), "--repeats", str(repeats), "--cold", str(cold)]
+            subprocess.run([*cmd, "--out", str(target)], check=True, env=env, cwd=tree, capture_output=True)
+            figures = json.loads(target.read_text())
+        out[label] = {"tree": str(tree), "commit": _commit(tree), **figures}
+    return out
+
+
+def _commit(tree: Path) -> str:
+    done = subprocess.run(["git", "-C", str(tree), "rev-parse", "--short", "HEAD"], capture_output=True, text=True)
+    if done.returncode == 0:
+        return done.stdout.strip()
+    return (tree / "COMMIT").read_text().strip() if (tree / "COMMIT").exists() else tree.name
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeats", type=int, default=5, help="timed warm jobs")
     parser.add_argument("--cold", type=int, default=3, help="timed whole-process runs")
     parser.add_argument("--out", type=Path, default=None, help="write the figures as JSON here")
+    parser.add_argument("--baseline", type=Path, default=None, help="an earlier checkout to measure beside this one")
     args = parser.parse_args(argv)
+    if args.baseline is not None:
+        from benchmarks.common.results import write_results
+
+        started = time.perf_counter()
+        pair = compare(args.baseline, args.repeats, args.cold)
+        print(json.dumps(pair, indent=2))
+        write_results("job_speed", pair, quick=False, started=started, out=args.out)
+        return 0
     with tempfile.TemporaryDirectory(prefix="marsprint-jobspeed-") as name:
         tmp = Path(name)
         result = {"warm_job": warm_job(args.repeats, tmp), "whole_process": whole_process(args.cold, tmp)}
