@@ -1,23 +1,20 @@
-"""The web page at ``/``: static checks of its form and vendored three.js, then headless Chromium.
+"""The web page at ``/`` in headless Chromium against the live services.
 
 The browser tests drive Debian's ``chromium`` through ``chromium-driver`` (Selenium) against the
 real API, Celery worker and Redis on loopback (the e2e fixtures), with WebGL on SwiftShader so
 the 3D view renders without a GPU.  Screenshots go to ``out/test-artifacts/web/``; with
 ``MARSPRINT_UPDATE_SCREENSHOT=1`` the finished-model screenshot also replaces
-``docs/screenshot.png`` (the README's).
+``docs/screenshot.png`` (the README's).  The static checks of the page are ``test_page_static.py``.
 """
 
 from __future__ import annotations
 
 import base64
 import io
-import json
 import os
-import re
 import shutil
 import time
 from collections.abc import Callable, Iterator
-from html.parser import HTMLParser
 from pathlib import Path
 from typing import Any
 
@@ -31,20 +28,13 @@ from selenium.webdriver.common.by import By
 from selenium.webdriver.common.keys import Keys
 
 from shared.schemas import (
-    JOB_STAGES,
     STUDY_CALIBRATION,
     Calibration,
-    CompletionMethod,
     JobOptions,
-    OutputFormat,
-    PrintMode,
-    RoverCamera,
-    RoverMission,
-    StereoMethod,
 )
+from tests.web.test_page_static import NUMBER_FIELDS, option_bounds
 
 ROOT = Path(__file__).resolve().parents[2]
-STATIC = ROOT / "services" / "api" / "static"
 ARTIFACTS = ROOT / "out" / "test-artifacts" / "web"
 CHROMIUM = shutil.which("chromium") or "/usr/bin/chromium"
 CHROMEDRIVER = shutil.which("chromedriver") or "/usr/bin/chromedriver"
@@ -54,168 +44,6 @@ OBSERVED_RGB = (193, 104, 62)
 INFERRED_RGB = (112, 128, 150)
 #: app.js's scene background (0x15181e).
 VIEWER_BACKGROUND = (0x15, 0x18, 0x1E)
-
-
-# --- the page's HTML and its vendored modules (no browser) ---------------------------------
-
-
-class _Form(HTMLParser):
-    """Collect inputs, selects (with options) and the import map of index.html."""
-
-    def __init__(self) -> None:
-        super().__init__()
-        self.inputs: dict[str, dict[str, str | None]] = {}
-        self.checkboxes: dict[str, list[dict[str, str | None]]] = {}
-        self.selects: dict[str, list[dict[str, str | None]]] = {}
-        self._select: str | None = None
-        self._script_type: str | None = None
-        self.importmap = ""
-        self.labels_for: set[str] = set()
-
-    def handle_starttag(self, tag: str, attrs: list[tuple[str, str | None]]) -> None:
-        a = dict(attrs)
-        if tag == "input" and a.get("type") in ("checkbox", "radio"):
-            self.checkboxes.setdefault(a.get("name") or "", []).append(a)
-        elif tag == "input" and a.get("id"):
-            self.inputs[a["id"] or ""] = a
-        elif tag == "select":
-            self._select = a.get("id")
-            self.selects[self._select or ""] = []
-        elif tag == "option" and self._select is not None:
-            self.selects[self._select].append(a)
-        elif tag == "label" and a.get("for"):
-            self.labels_for.add(a["for"] or "")
-        elif tag == "script":
-            self._script_type = a.get("type")
-
-    def handle_endtag(self, tag: str) -> None:
-        if tag == "select":
-            self._select = None
-        elif tag == "script":
-            self._script_type = None
-
-    def handle_data(self, data: str) -> None:
-        if self._script_type == "importmap":
-            self.importmap += data
-
-
-@pytest.fixture(scope="module")
-def page() -> _Form:
-    parser = _Form()
-    parser.feed((STATIC / "index.html").read_text(encoding="utf-8"))
-    return parser
-
-
-def _bounds(field: str) -> tuple[float, float]:
-    lo = hi = None
-    for meta in JobOptions.model_fields[field].metadata:
-        lo = getattr(meta, "ge", lo)
-        hi = getattr(meta, "le", hi)
-    assert lo is not None and hi is not None
-    return float(lo), float(hi)
-
-
-NUMBER_FIELDS = ["print_size_mm", "base_thickness_mm", "vertical_exaggeration"]
-
-
-@pytest.mark.parametrize("field", NUMBER_FIELDS)
-def test_number_fields_are_job_options_without_copied_bounds(page: _Form, field: str) -> None:
-    # Bounds and defaults come from GET /v1/limits at load time (checked in the browser below).
-    el = page.inputs[field]
-    assert field in JobOptions.model_fields and field in page.labels_for
-    assert el["type"] == "number" and not {"value", "min", "max"} & set(el)
-
-
-@pytest.mark.parametrize(
-    ("select", "enum"),
-    [
-        ("stereo", StereoMethod),
-        ("completion", CompletionMethod),
-        ("print_mode", PrintMode),
-        ("mission", RoverMission),
-        ("camera", RoverCamera),
-    ],
-)
-def test_selects_label_every_enum_value(page: _Form, select: str, enum: Any) -> None:
-    options = page.selects[select]
-    assert sorted(o["value"] or "" for o in options) == sorted(m.value for m in enum)
-    assert not [o for o in options if "selected" in o], "the default comes from /v1/limits"
-    assert select in page.labels_for
-
-
-def test_format_checkboxes_match_output_formats(page: _Form) -> None:
-    boxes = page.checkboxes["formats"]
-    assert sorted(b["value"] or "" for b in boxes) == sorted(f.value for f in OutputFormat)
-    assert not [b for b in boxes if "checked" in b], "the default comes from /v1/limits"
-
-
-def test_the_scripts_copy_no_limits_stages_or_calibration_keys() -> None:
-    scripts = "\n".join(path.read_text(encoding="utf-8") for path in STATIC.glob("*.js"))
-    assert "GET /v1/limits" in scripts or "/v1/limits" in scripts
-    stage_list = ", ".join(f"'{s}'" for s in JOB_STAGES[:3])
-    for copy in (stage_list, "'baseline_m', 'width'", "16_000_000", "50 * 1024", "64 * 1024"):
-        assert copy not in scripts, copy
-    html = (STATIC / "index.html").read_text(encoding="utf-8")
-    assert "baseline_m" not in html and "50 MiB" not in html and 'accept="image' not in html
-
-
-def test_vendored_three_matches_the_pin() -> None:
-    pinned = json.loads((ROOT / "web" / "package.json").read_text())["dependencies"]["three"]
-    lock = json.loads((ROOT / "web" / "package-lock.json").read_text())
-    assert lock["packages"]["node_modules/three"]["version"] == pinned
-    vendor = STATIC / "vendor" / "three"
-    assert (vendor / "VERSION").read_text().strip() == pinned
-    assert "MIT License" in (vendor / "LICENSE").read_text()
-    revision = re.search(r"const REVISION = '(\d+)'", (vendor / "build" / "three.core.js").read_text())
-    assert revision is not None and pinned == f"0.{revision.group(1)}.0"
-
-
-def _resolve(specifier: str, imports: dict[str, str], base: Path) -> Path:
-    if specifier in imports:
-        return (STATIC / imports[specifier]).resolve()
-    for prefix, target in imports.items():
-        if prefix.endswith("/") and specifier.startswith(prefix):
-            return (STATIC / target / specifier[len(prefix) :]).resolve()
-    assert specifier.startswith("."), f"bare import {specifier!r} is not in the import map"
-    return (base.parent / specifier).resolve()
-
-
-def test_every_module_import_resolves_to_a_vendored_file(page: _Form) -> None:
-    imports = json.loads(page.importmap)["imports"]
-    pending, seen = [STATIC / "app.js"], set()
-    while pending:
-        module = pending.pop()
-        if module in seen:
-            continue
-        seen.add(module)
-        assert module.is_file(), f"{module} is imported but missing"
-        assert STATIC.resolve() in module.parents or module == STATIC / "app.js"
-        for specifier in re.findall(
-            r"""(?m)^\s*(?:import|export)\b[^'"]*?from\s*['"]([^'"]+)['"]""", module.read_text()
-        ):
-            pending.append(_resolve(specifier, imports, module))
-    # app.js and its modules (api, dom, form, job, viewer); three.module.js, three.core.js,
-    # OBJLoader, STLLoader, OrbitControls
-    assert {m.name for m in seen if m.parent == STATIC.resolve()} == {
-        "app.js", "api.js", "dom.js", "form.js", "job.js", "viewer.js"
-    }
-    assert len(seen) == 11
-
-
-def test_page_is_served_at_root_without_shadowing_the_api() -> None:
-    from fastapi.testclient import TestClient
-
-    from services.api.app.main import create_app
-
-    with TestClient(create_app()) as client:
-        index = client.get("/")
-        assert index.status_code == 200 and index.headers["content-type"].startswith("text/html")
-        assert 'type="importmap"' in index.text
-        module = client.get("/vendor/three/build/three.module.js")
-        assert module.status_code == 200 and "javascript" in module.headers["content-type"]
-        assert client.get("/healthz").json() == {"status": "ok"}
-        missing = client.get("/v1/jobs/not-a-job-id")
-        assert missing.status_code == 404 and missing.json()["code"] == "job_not_found"
 
 
 # --- headless Chromium against the live services --------------------------------------------
@@ -564,7 +392,7 @@ def test_the_form_takes_its_limits_from_the_api(browser: Any, live_api: str, tmp
     defaults = JobOptions()
     for field in NUMBER_FIELDS:
         el = browser.find_element(By.ID, field)
-        assert (float(el.get_attribute("min")), float(el.get_attribute("max"))) == _bounds(field)
+        assert (float(el.get_attribute("min")), float(el.get_attribute("max"))) == option_bounds(field)
         assert float(el.get_attribute("value")) == getattr(defaults, field)
     for select in ("stereo", "completion", "print_mode"):
         chosen = Select(browser.find_element(By.ID, select)).first_selected_option.get_attribute("value")
