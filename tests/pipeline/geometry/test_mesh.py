@@ -8,6 +8,7 @@ import trimesh
 
 from services.worker.pipeline.geometry.mesh import (
     component_summary,
+    edge_topology,
     largest_component,
     signed_volume,
     terrain_inferred_fraction,
@@ -55,3 +56,42 @@ def test_components_of_two_boxes_and_of_nothing():
     assert component_summary(np.zeros((0, 3), dtype=np.int64), 0) == (0, 0.0)
     with pytest.raises(DegenerateGeometryError):
         largest_component(vertices, np.zeros((0, 3), dtype=np.int64))
+
+
+def _topology_cases() -> list[tuple[str, np.ndarray, np.ndarray]]:
+    from services.worker.pipeline.printable.solid import heightfield_solid
+
+    rng = np.random.default_rng(3)
+    box = trimesh.creation.box()
+    sphere = trimesh.creation.icosphere(2)
+    v, f = np.asarray(box.vertices), np.asarray(box.faces, np.int64)
+    flipped = f.copy()
+    flipped[0] = flipped[0, ::-1]
+    fin = np.concatenate([f, [[0, 1, 2]]])  # a third face on an edge: not two per edge
+    spare = np.concatenate([v, rng.normal(size=(4, 3))])  # unreferenced vertices
+    two = np.concatenate([f, f + len(v)])
+    grid_v, grid_f = heightfield_solid(1.0 + rng.uniform(0, 2, (5, 7)), 0.5)
+    soup = rng.integers(0, 30, size=(60, 3))
+    return [
+        ("box", v, f),
+        ("open box", v, f[:-1]),
+        ("flipped face", v, flipped),
+        ("fin", v, fin),
+        ("unreferenced vertices", spare, f),
+        ("two boxes", np.concatenate([v, v + 3]), two),
+        ("sphere", np.asarray(sphere.vertices), np.asarray(sphere.faces, np.int64)),
+        ("height grid solid", grid_v, grid_f),
+        ("random soup", rng.normal(size=(30, 3)), soup),
+    ]
+
+
+@pytest.mark.parametrize("case", range(9))
+def test_edge_topology_agrees_with_trimesh(case: int) -> None:
+    name, vertices, faces = _topology_cases()[case]
+    tm = trimesh.Trimesh(vertices=vertices, faces=faces, process=False, validate=False)
+    expected = (bool(tm.is_watertight), bool(tm.is_winding_consistent), int(tm.euler_number))
+    assert edge_topology(faces, len(vertices)) == expected, name
+
+
+def test_edge_topology_of_no_faces() -> None:
+    assert edge_topology(np.zeros((0, 3), np.int64), 4) == (False, False, 0)

@@ -1,7 +1,7 @@
 """Triangle-mesh geometry shared by stages and metrics: areas, signed volume, components.
 
 Owns face connectivity (:func:`face_components`, :func:`component_summary`,
-:func:`largest_component`) and the triangle integrals that the routes, the preview, the
+:func:`largest_component`, :func:`edge_topology`) and the triangle integrals that the routes, the preview, the
 exporters and the metrics share (:func:`triangle_normals`, :func:`triangle_areas`,
 :func:`signed_volume`, :func:`terrain_inferred_fraction`).  A leaf: numpy and scipy only.
 """
@@ -18,6 +18,7 @@ from shared.errors import DegenerateGeometryError
 
 __all__ = [
     "component_summary",
+    "edge_topology",
     "face_components",
     "largest_component",
     "signed_volume",
@@ -126,6 +127,48 @@ def component_summary(faces: IntArray, n_vertices: int) -> tuple[int, float]:
         return 0, 0.0
     counts = np.bincount(labels)
     return int(counts.size), float(counts.max() / labels.size)
+
+
+def edge_topology(faces: IntArray, n_vertices: int) -> tuple[bool, bool, int]:
+    """Closedness, winding and Euler number of a triangle mesh from its edges.
+
+    The definitions trimesh uses (``is_watertight``, ``is_winding_consistent``,
+    ``euler_number``), computed with one sort of the edge keys instead of importing trimesh
+    (~0.5 s of a cold CLI run).
+
+    Parameters
+    ----------
+    faces : (m, 3) int64
+    n_vertices : int
+
+    Returns
+    -------
+    watertight : bool
+        Every edge is shared by exactly two faces (``False`` for no faces).
+    winding_consistent : bool
+        Every edge shared by two faces runs opposite ways in them (``False`` for no faces).
+    euler_number : int
+        Referenced vertices − unique edges + faces.
+    """
+    if faces.size == 0:
+        return False, False, 0
+    check_shape(faces, ("m", 3), "faces")
+    directed = faces[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2).astype(np.int64)
+    ordered = np.sort(directed, axis=1)
+    key = ordered[:, 0] * max(int(n_vertices), int(faces.max()) + 1) + ordered[:, 1]
+    order = np.argsort(key, kind="stable")
+    sorted_key = key[order]
+    starts = np.flatnonzero(np.r_[True, sorted_key[1:] != sorted_key[:-1]])
+    counts = np.diff(np.r_[starts, sorted_key.size])
+    pairs = starts[counts == 2]
+    first, second = directed[order[pairs]], directed[order[pairs + 1]]
+    referenced = np.zeros(max(int(n_vertices), int(faces.max()) + 1), dtype=bool)
+    referenced[faces.ravel()] = True
+    return (
+        bool((counts == 2).all()),
+        bool((first[:, 1] == second[:, 0]).all()),
+        int(referenced[:n_vertices].sum()) - int(starts.size) + int(faces.shape[0]),
+    )
 
 
 def largest_component(vertices: FloatArray, faces: IntArray) -> tuple[FloatArray, IntArray]:
