@@ -1,5 +1,8 @@
 """The one ``Settings`` object for the API, the worker and Celery (env vars ``MARSPRINT_*``).
 
+Owns :class:`Settings`, the queue names and :func:`celery_config` (the Celery settings the
+worker and the API's producer both derive from it).
+
 Deployment limits and wiring live here only; what a user chooses per job is
 ``shared.schemas.JobOptions``.  The pipeline never reads this object: the worker layer
 (``services/worker/prepare.py``) turns it into the pipeline's typed arguments.
@@ -9,10 +12,14 @@ from __future__ import annotations
 
 from functools import lru_cache
 from pathlib import Path
-from typing import Annotated, Literal
+from typing import Annotated, Any, Literal
 
 from pydantic import Field, field_validator, model_validator
 from pydantic_settings import BaseSettings, NoDecode, SettingsConfigDict
+
+#: Celery queues: ``cpu`` for classical stereo, ``gpu`` for learned matchers (see ``shared.jobs.queue_for``).
+CPU_QUEUE = "cpu"
+GPU_QUEUE = "gpu"
 
 
 class Settings(BaseSettings):
@@ -174,3 +181,34 @@ class Settings(BaseSettings):
 def get_settings() -> Settings:
     """Return the process-wide settings (built once)."""
     return Settings()
+
+
+def celery_config(settings: Settings) -> dict[str, Any]:
+    """Celery settings for the worker and the API's producer (``config_from_object``).
+
+    Late acks with ``reject_on_worker_lost`` give at-least-once delivery: a job whose worker
+    dies is redelivered (after ``visibility_timeout`` on Redis) and re-run, never lost.
+    """
+    return {
+        "broker_url": settings.redis_url,
+        "broker_connection_retry_on_startup": True,
+        "broker_transport_options": {"visibility_timeout": settings.visibility_timeout_s},
+        # Job state lives in the job store; Celery results would be a second, unread copy.
+        "result_backend": None,
+        "task_ignore_result": True,
+        "task_serializer": "json",
+        "accept_content": ["json"],
+        "task_acks_late": True,
+        "task_reject_on_worker_lost": True,
+        "task_soft_time_limit": settings.job_time_limit_s,
+        "task_time_limit": settings.job_time_limit_s + settings.job_kill_grace_s,
+        "task_default_queue": CPU_QUEUE,
+        # Plain dicts (not kombu objects) so this module needs no Celery import.
+        "task_queues": {q: {"exchange": q, "routing_key": q} for q in (CPU_QUEUE, GPU_QUEUE)},
+        # One job at a time per process: a prefetched job would wait behind a long one.
+        "worker_prefetch_multiplier": 1,
+        "worker_concurrency": settings.worker_concurrency,
+        "worker_max_tasks_per_child": settings.worker_max_tasks_per_child,
+        "worker_hijack_root_logger": False,
+        "enable_utc": True,
+    }

@@ -1,4 +1,4 @@
-"""Job records in Redis, worker heartbeats, and the Celery settings both services share.
+"""Job records in Redis, worker heartbeats, and which queue a job goes to.
 
 A job is one Redis hash ``<prefix>:job:<id>`` that expires ``job_retention_s`` after creation,
 indexed newest-first in the sorted set ``<prefix>:jobs`` (score = creation time).  Status changes
@@ -14,7 +14,9 @@ and sends a new message.  Every attempt is fenced by its number: progress, cance
 final status of a superseded attempt are refused, and a message whose dispatch number is below
 the record's (the broker's late redelivery of the first message) is dropped.
 
-Pure redis-py: the API imports this module, so nothing here may pull in the pipeline.
+Pure redis-py: the API imports this module, so nothing here may pull in the pipeline.  The Lua
+scripts behind the status changes are :mod:`shared.job_scripts`; the Celery settings are
+:func:`shared.config.celery_config`.
 """
 
 from __future__ import annotations
@@ -27,7 +29,8 @@ from typing import Any
 import redis
 from pydantic import BaseModel, ConfigDict, Field
 
-from shared.config import Settings
+from shared import job_scripts
+from shared.config import CPU_QUEUE, GPU_QUEUE, Settings
 from shared.errors import CancelledError
 from shared.schemas import (
     ARTIFACT_MEDIA_TYPES,
@@ -45,117 +48,11 @@ from shared.schemas import (
 
 #: Celery task name the API sends and the worker registers (the API never imports the task).
 TASK_NAME = "marsprint.reconstruct"
-CPU_QUEUE = "cpu"
-GPU_QUEUE = "gpu"
 #: URL path of a job; artifact and event links hang off it.
 JOB_PATH = "/v1/jobs/{job_id}"
 
 _FINAL = ",".join(s.value for s in JobStatus if s.final)
 
-# KEYS[1] = job hash.  ARGV[1] = comma-separated statuses the job may be in, ARGV[2] = field to
-# increment by one ('' for none), ARGV[3] = fence field ('' for none) that must equal ARGV[4]
-# (a running job claimed without a lease passes a lease fence), ARGV[5..] = field/value pairs to
-# set.  Returns 1 when applied.
-_TRANSITION = """
-local status = redis.call('HGET', KEYS[1], 'status')
-if not status then return 0 end
-if ARGV[3] ~= '' then
-  local held = redis.call('HGET', KEYS[1], ARGV[3])
-  if held ~= ARGV[4] and not (ARGV[3] == 'lease' and not held and status == 'running') then return 0 end
-end
-for allowed in string.gmatch(ARGV[1], '[^,]+') do
-  if allowed == status then
-    if ARGV[2] ~= '' then redis.call('HINCRBY', KEYS[1], ARGV[2], 1) end
-    if #ARGV > 4 then redis.call('HSET', KEYS[1], unpack(ARGV, 5)) end
-    return 1
-  end
-end
-return 0
-"""
-
-# Lease times are Redis's own clock (TIME), so workers' clocks may disagree.
-_REDIS_NOW = "local t = redis.call('TIME') local now = tonumber(t[1]) + tonumber(t[2]) / 1000000"
-
-# Claim a job for one attempt.  KEYS[1] = job hash, KEYS[2] = leases.  ARGV[1] = the message's
-# dispatch number, ARGV[2] = lease holder (worker instance), ARGV[3] = worker name, ARGV[4] = the
-# worker's clock (for started_at), ARGV[5] = lease seconds, ARGV[6] = job id.  Returns
-# {outcome, n}: {1, attempt} claimed, {0, 0} unknown, {-1, 0} final, {-2, dispatch} stale
-# message, {-3, 0} held by a live lease.
-_CLAIM = (
-    _REDIS_NOW
-    + """
-local status = redis.call('HGET', KEYS[1], 'status')
-if not status then return {0, 0} end
-if status ~= 'queued' and status ~= 'running' then return {-1, 0} end
-local current = tonumber(redis.call('HGET', KEYS[1], 'dispatch') or '1')
-local dispatch = tonumber(ARGV[1])
-if dispatch < current then return {-2, current} end
-if status == 'running' then
-  local expiry = redis.call('ZSCORE', KEYS[2], ARGV[6])
-  if expiry and tonumber(expiry) > now then return {-3, 0} end
-end
-local attempt = redis.call('HINCRBY', KEYS[1], 'attempts', 1)
-redis.call('HSET', KEYS[1], 'status', 'running', 'started_at', ARGV[4], 'updated_at', ARGV[4],
-  'worker', ARGV[3], 'lease', ARGV[2], 'dispatch', tostring(math.max(dispatch, current)))
-redis.call('ZADD', KEYS[2], now + tonumber(ARGV[5]), ARGV[6])
-return {1, attempt}
-"""
-)
-
-# Renew a lease.  KEYS[1] = job hash, KEYS[2] = leases.  ARGV[1] = holder, ARGV[2] = lease
-# seconds, ARGV[3] = job id.  Returns 1 when the holder still runs the job.
-_RENEW = (
-    _REDIS_NOW
-    + """
-if redis.call('HGET', KEYS[1], 'status') == 'running' and redis.call('HGET', KEYS[1], 'lease') == ARGV[1] then
-  redis.call('ZADD', KEYS[2], now + tonumber(ARGV[2]), ARGV[3])
-  return 1
-end
-return 0
-"""
-)
-
-# Requeue a job whose lease lapsed.  KEYS[1] = job hash, KEYS[2] = leases, KEYS[3] = outbox.
-# ARGV[1] = job id, ARGV[2] = the worker's clock (updated_at).  Returns the new dispatch number,
-# or 0 when nothing was due.
-_REAP = (
-    _REDIS_NOW
-    + """
-local expiry = redis.call('ZSCORE', KEYS[2], ARGV[1])
-if not expiry or tonumber(expiry) > now then return 0 end
-redis.call('ZREM', KEYS[2], ARGV[1])
-if redis.call('HGET', KEYS[1], 'status') ~= 'running' then return 0 end
-local dispatch = tonumber(redis.call('HGET', KEYS[1], 'dispatch') or '1') + 1
-redis.call('HSET', KEYS[1], 'status', 'queued', 'dispatch', tostring(dispatch), 'percent', '0',
-  'updated_at', ARGV[2])
-redis.call('HDEL', KEYS[1], 'lease', 'worker', 'stage')
-redis.call('ZADD', KEYS[3], now, ARGV[1])
-return dispatch
-"""
-)
-
-# KEYS[1] = an owner's unfinished jobs (sorted set, score = admission time).  ARGV[1] = quota,
-# ARGV[2] = job id, ARGV[3] = job-key prefix, ARGV[4] = now, ARGV[5] = seconds an admitted id may
-# wait for its record, ARGV[6] = set lifetime.  Members whose record is final or gone are dropped,
-# so the set heals itself.  Returns -1 when admitted, else the unfinished count.  (Job keys are
-# built in the script: fine on one Redis, not on a cluster.)
-_ADMIT = """
-local entries = redis.call('ZRANGE', KEYS[1], 0, -1, 'WITHSCORES')
-local now, live = tonumber(ARGV[4]), 0
-for i = 1, #entries, 2 do
-  local status = redis.call('HGET', ARGV[3] .. entries[i], 'status')
-  if status == 'queued' or status == 'running'
-      or (not status and now - tonumber(entries[i + 1]) < tonumber(ARGV[5])) then
-    live = live + 1
-  else
-    redis.call('ZREM', KEYS[1], entries[i])
-  end
-end
-if live >= tonumber(ARGV[1]) then return live end
-redis.call('ZADD', KEYS[1], now, ARGV[2])
-redis.call('EXPIRE', KEYS[1], ARGV[6])
-return -1
-"""
 #: An admitted job id counts against its owner this long before its record must exist.
 _ADMISSION_GRACE_S = 60
 
@@ -300,11 +197,11 @@ class JobStore:
         self.redis = client
         self.retention_s = retention_s
         self.prefix = prefix
-        self._transition = client.register_script(_TRANSITION)
-        self._admit = client.register_script(_ADMIT)
-        self._claim = client.register_script(_CLAIM)
-        self._renew = client.register_script(_RENEW)
-        self._reap = client.register_script(_REAP)
+        self._transition = client.register_script(job_scripts.TRANSITION)
+        self._admit = client.register_script(job_scripts.ADMIT)
+        self._claim = client.register_script(job_scripts.CLAIM)
+        self._renew = client.register_script(job_scripts.RENEW)
+        self._reap = client.register_script(job_scripts.REAP)
 
     @classmethod
     def from_settings(cls, settings: Settings) -> JobStore:
@@ -583,34 +480,3 @@ def queue_for(options: JobOptions, live_queues: set[str], *, gpu_fallback_to_cpu
     if GPU_QUEUE in live_queues or not gpu_fallback_to_cpu:
         return GPU_QUEUE
     return CPU_QUEUE
-
-
-def celery_config(settings: Settings) -> dict[str, Any]:
-    """Celery settings for the worker and the API's producer (``config_from_object``).
-
-    Late acks with ``reject_on_worker_lost`` give at-least-once delivery: a job whose worker
-    dies is redelivered (after ``visibility_timeout`` on Redis) and re-run, never lost.
-    """
-    return {
-        "broker_url": settings.redis_url,
-        "broker_connection_retry_on_startup": True,
-        "broker_transport_options": {"visibility_timeout": settings.visibility_timeout_s},
-        # Job state lives in the job store; Celery results would be a second, unread copy.
-        "result_backend": None,
-        "task_ignore_result": True,
-        "task_serializer": "json",
-        "accept_content": ["json"],
-        "task_acks_late": True,
-        "task_reject_on_worker_lost": True,
-        "task_soft_time_limit": settings.job_time_limit_s,
-        "task_time_limit": settings.job_time_limit_s + settings.job_kill_grace_s,
-        "task_default_queue": CPU_QUEUE,
-        # Plain dicts (not kombu objects) so this module needs no Celery import.
-        "task_queues": {q: {"exchange": q, "routing_key": q} for q in (CPU_QUEUE, GPU_QUEUE)},
-        # One job at a time per process: a prefetched job would wait behind a long one.
-        "worker_prefetch_multiplier": 1,
-        "worker_concurrency": settings.worker_concurrency,
-        "worker_max_tasks_per_child": settings.worker_max_tasks_per_child,
-        "worker_hijack_root_logger": False,
-        "enable_utc": True,
-    }

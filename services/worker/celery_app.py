@@ -20,8 +20,8 @@ from typing import Any
 from celery import Celery, signals
 
 from services.worker.reaper import INSTANCE, LeaseKeeper
-from shared.config import get_settings
-from shared.jobs import CPU_QUEUE, TASK_NAME, JobStore, celery_config
+from shared.config import CPU_QUEUE, celery_config, get_settings
+from shared.jobs import TASK_NAME, JobStore
 from shared.storage import LocalArtifactStore, store_from_settings
 
 logger = logging.getLogger("marsprint.worker")

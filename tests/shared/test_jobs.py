@@ -4,16 +4,8 @@ import uuid
 import pytest
 import redis
 
-from shared.config import Settings
-from shared.jobs import (
-    CPU_QUEUE,
-    GPU_QUEUE,
-    JobRecord,
-    JobStore,
-    StoredArtifact,
-    celery_config,
-    queue_for,
-)
+from shared.config import CPU_QUEUE, GPU_QUEUE, Settings, celery_config
+from shared.jobs import JobRecord, JobStore, StoredArtifact, queue_for
 from shared.schemas import ErrorResponse, JobKind, JobOptions, JobStatus, TaskInputs
 
 

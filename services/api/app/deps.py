@@ -13,9 +13,9 @@ from typing import Annotated
 
 from fastapi import Depends, Header, Request
 
-from shared.config import Settings
+from shared.config import Settings, celery_config
 from shared.errors import JobNotFoundError, QueueUnavailableError, UnauthorizedError
-from shared.jobs import TASK_NAME, JobRecord, JobStore, celery_config
+from shared.jobs import TASK_NAME, JobRecord, JobStore
 from shared.schemas import TaskPayload
 from shared.storage import ArtifactStore, canonical_job_id
 
