@@ -11,6 +11,7 @@ from benchmarks.common.paths import RESULTS_DIR, ROOT
 from benchmarks.common.results import load_results
 from benchmarks.report.ablation import ablation_section
 from benchmarks.report.completion import completion_section
+from benchmarks.report.job_speed import job_speed_section
 from benchmarks.report.mars import mars_section
 from benchmarks.report.middlebury import middlebury_section
 from benchmarks.report.printable import printable_section
@@ -66,6 +67,7 @@ def build(results_dir: Path, img_dir: Path) -> str:
     lines += ablation_section(load("ablation"), load("endtoend"), img_dir)
     lines += printable_section(load("printable"))
     lines += speed_section(load("speed"), img_dir)
+    lines += job_speed_section(load("job_speed"))
     lines += [NOTES]
     return "\n".join(lines).rstrip() + "\n"
 
