@@ -23,3 +23,16 @@ def test_rasterize_top_interpolates_planes_exactly_and_keeps_the_top_layer():
     assert (face_index[:11, :11] < 2).all()  # the lower copy never wins
     assert weights[:11, :11].sum(axis=2) == pytest.approx(np.ones((11, 11)))
     assert (weights[:11, :11] >= -1e-9).all()
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_coverage_is_exactly_where_the_z_buffer_has_a_height(seed: int) -> None:
+    from services.worker.pipeline.geometry.raster import rasterize_coverage
+
+    rng = np.random.default_rng(seed)
+    points = rng.uniform(-2.0, 12.0, size=(60, 3))
+    faces = rng.integers(0, 60, size=(80, 3))
+    faces[:3, 2] = faces[:3, 1]  # degenerate triangles cover nothing
+    origin, shape = np.array([0.0, 0.0]), (11, 9)
+    heights = rasterize_top(points, faces, origin, 1.0, shape)[0]
+    np.testing.assert_array_equal(rasterize_coverage(points, faces, origin, 1.0, shape), np.isfinite(heights))

@@ -13,7 +13,7 @@ from scipy.sparse.linalg import spsolve
 
 from services.worker.pipeline.checks import check_shape
 from services.worker.pipeline.geometry.heightfield import heightfield_layout
-from services.worker.pipeline.geometry.raster import rasterize_top
+from services.worker.pipeline.geometry.raster import rasterize_coverage, rasterize_top
 from services.worker.pipeline.geometry.transform import affine, apply_transform
 from services.worker.pipeline.geometry.verdict import check_printable
 from services.worker.pipeline.params import PrintParams
@@ -103,7 +103,7 @@ def _trim_footprint(
         raise DegenerateGeometryError("surface has no horizontal extent", extent_m=extent.tolist())
     cell = float(extent.max()) / params.solid_grid_cells
     shape = (int(round(extent[1] / cell)) + 1, int(round(extent[0] / cell)) + 1)
-    covered = np.isfinite(rasterize_top(ground, faces, lo, cell, shape)[0])
+    covered = rasterize_coverage(ground, faces, lo, cell, shape)
     if not covered.any():
         raise DegenerateGeometryError("surface covers no cell of its footprint grid", grid=shape)
     r0, r1, c0, c1 = 0, shape[0], 0, shape[1]
