@@ -3,7 +3,7 @@
 Owns :class:`PrintableResult` and :func:`require_printable` (a route's solid must be
 watertight with a positive volume, else :class:`~shared.errors.NotPrintableError`).  The
 mesh check itself, :func:`~services.worker.pipeline.geometry.verdict.check_printable`
-(trimesh *and* manifold3d), lives in the geometry leaf because the printability metrics
+(two faces per edge *and* manifold3d), lives in the geometry leaf because the printability metrics
 use it too.
 """
 
