@@ -13,7 +13,7 @@ millimetres.  The study's camera frame (x right, y up, z forward) is left-handed
 camera → print transform is a rotation composed with a reflection (``det < 0``): the print is the
 terrain with its true handedness.
 
-Both routes end in :func:`check_printable` (trimesh *and* manifold3d) and raise
+Both routes end in :func:`check_printable` (two faces per edge *and* manifold3d) and raise
 :class:`~shared.errors.NotPrintableError` rather than return a broken print.
 
 This package owns :func:`make_printable`, the stage's entry point (option checks, route
@@ -137,7 +137,9 @@ def _checked_surface(mesh: Mesh) -> tuple[FloatArray, IntArray]:
             index_range=[int(faces.min()), int(faces.max())],
             vertices=int(vertices.shape[0]),
         )
-    used = vertices[np.unique(faces)]
-    if not np.isfinite(used).all():
+    # A vertex mask, not np.unique: the same set without sorting 10⁵–10⁶ indices.
+    used = np.zeros(vertices.shape[0], dtype=bool)
+    used[faces.ravel()] = True
+    if not np.isfinite(vertices[used]).all():
         raise DegenerateGeometryError("completion mesh has non-finite vertices", faces=int(faces.shape[0]))
     return vertices, faces
