@@ -11,7 +11,7 @@ from services.worker.pipeline.types import Mesh
 
 
 def assert_printable(report: dict[str, Any]) -> None:
-    assert report["watertight"] and report["trimesh_watertight"]
+    assert report["watertight"] and report["edges_closed"]
     assert report["manifold_status"] == "NoError"
     assert report["winding_consistent"]
     assert report["components"] == 1

@@ -33,7 +33,8 @@ def check_printable(vertices: FloatArray, faces: IntArray) -> dict[str, Any]:
     report : dict
         ``watertight`` (every edge shared by two faces, trimesh's ``is_watertight``, *and*
         manifold3d builds a valid manifold),
-        ``trimesh_watertight``, ``manifold_status`` (manifold3d's error name), ``winding_consistent``,
+        ``edges_closed`` (every edge shared by exactly two faces), ``manifold_status``
+        (manifold3d's error name), ``winding_consistent``,
         ``volume_mm3`` (signed; positive when faces point outward), ``bbox_mm`` [x, y, z],
         ``components`` (face-connected), ``lcc`` (faces in the largest component / all),
         ``euler_number`` (V − E + F), ``vertices``, ``faces``.
@@ -48,11 +49,11 @@ def check_printable(vertices: FloatArray, faces: IntArray) -> dict[str, Any]:
             tri_verts=np.ascontiguousarray(faces, dtype=np.uint64),
         )
     ).status()
-    trimesh_watertight, winding_consistent, euler_number = edge_topology(faces, vertices.shape[0])
+    edges_closed, winding_consistent, euler_number = edge_topology(faces, vertices.shape[0])
     components, lcc = component_summary(faces, vertices.shape[0])
     return {
-        "watertight": trimesh_watertight and status == manifold3d.Error.NoError,
-        "trimesh_watertight": trimesh_watertight,
+        "watertight": edges_closed and status == manifold3d.Error.NoError,
+        "edges_closed": edges_closed,
         "manifold_status": status.name,
         "winding_consistent": winding_consistent,
         "volume_mm3": signed_volume(vertices, faces),
