@@ -4,7 +4,7 @@ Static checks need no Docker.  `test_compose_commands_run_as_processes` starts e
 command (Redis included) as a local process.  `test_docker_compose_up` is the real thing: it builds
 the images and drives the stack through the API's published port.  It uses the Docker engine that
 answers, else installs and starts a private one, and builds local base images where Docker Hub is
-out of reach (scripts/docker_engine.py); it is skipped only where neither is possible (not root).
+out of reach (scripts/docker_engine/); it is skipped only where neither is possible (not root).
 """
 
 from __future__ import annotations
@@ -26,7 +26,8 @@ from pathlib import Path
 import httpx
 import pytest
 
-from scripts import docker_engine, image_requirements, localrun
+from scripts import image_requirements, localrun
+from scripts.docker_engine import base_images, client, daemon, host_state
 from shared.config import Settings
 from tests.e2e.helpers import download_mesh, follow_events, submit, wait_final, wait_until
 from tests.utils.redis_server import free_port
@@ -301,7 +302,7 @@ for pid in filter(str.isdigit, os.listdir("/proc")):
 class ComposeStack:
     """One compose project on an engine; ``run`` is ``docker compose -p <project> ...``."""
 
-    engine: docker_engine.Engine
+    engine: daemon.Engine
     project: str
     files: list[Path]
     env: dict[str, str]
@@ -328,7 +329,7 @@ class ComposeStack:
             for service in services:
                 for container in self.run("ps", "--quiet", service).stdout.split():
                     inspect = ["inspect", "--format", "{{.State.Health.Status}}", container]
-                    states[container] = docker_engine.docker(self.env, *inspect).stdout.strip()
+                    states[container] = client.docker(self.env, *inspect).stdout.strip()
             if states and set(states.values()) == {"healthy"}:
                 return
             time.sleep(2)
@@ -354,7 +355,7 @@ def _override(path: Path) -> Path:
     Host-network builds need no engine bridge or NAT (the private engine has neither, as it never
     touches the firewall), and keep one build cache key for every engine this test runs on.
     """
-    services: dict = docker_engine.host_network_builds()
+    services: dict = daemon.host_network_builds()
     services["worker"]["extra_hosts"] = ["mars.nasa.gov:127.0.0.1", "mars.jpl.nasa.gov:127.0.0.1"]
     path.write_text(json.dumps({"services": services}))
     return path
@@ -362,15 +363,15 @@ def _override(path: Path) -> Path:
 
 @pytest.fixture(scope="module")
 def compose_stack(tmp_path_factory) -> Iterator[ComposeStack]:
-    if not docker_engine.engine_answers(dict(os.environ)) and os.geteuid() != 0:
+    if not client.engine_answers(dict(os.environ)) and os.geteuid() != 0:
         pytest.skip("no Docker engine answers and installing one needs root")
     timings: dict[str, float] = {}
     t0 = time.monotonic()
-    with docker_engine.engine() as engine:
+    with daemon.engine() as engine:
         timings["engine_s"] = time.monotonic() - t0
         t = time.monotonic()
         added: list[str] = []
-        env = {**engine.env, **docker_engine.base_image_env(engine.env, added=added), **STACK_ENV}
+        env = {**engine.env, **base_images.base_image_env(engine.env, added=added), **STACK_ENV}
         timings["base_images_s"] = time.monotonic() - t
         port = free_port()
         env["MARSPRINT_API_PORT"] = str(port)
@@ -390,25 +391,23 @@ def compose_stack(tmp_path_factory) -> Iterator[ComposeStack]:
             yield stack
         finally:
             for name in ("api", "worker"):
-                size = docker_engine.docker(
+                size = client.docker(
                     engine.env, "image", "inspect", "--format", "{{.Size}}", f"{project}-{name}", check=False
                 ).stdout.strip()
                 timings[f"{name}_image_MB"] = int(size or 0) / 1e6
             down = ["down", "--volumes", "--remove-orphans", "--timeout", "20"]
             stack.run(*down, *([] if engine.owned else ["--rmi", "local"]), timeout=300, check=False)
             if not engine.owned and added:  # a found engine keeps none of the base images made for the test
-                docker_engine.docker(engine.env, "image", "rm", *added, check=False)
+                client.docker(engine.env, "image", "rm", *added, check=False)
             if engine.owned:  # the private engine's cache keeps current images and a bounded build cache
-                docker_engine.docker(engine.env, "image", "prune", "--force", check=False)
+                client.docker(engine.env, "image", "prune", "--force", check=False)
                 classic = {**engine.env, "DOCKER_BUILDKIT": "0"}  # the CLI asks buildx otherwise
-                docker_engine.docker(classic, "builder", "prune", "--force", "--keep-storage", "8GB", check=False)
-            left = docker_engine.docker(
-                engine.env, "ps", "-aq", "--filter", f"label=com.docker.compose.project={project}"
-            )
+                client.docker(classic, "builder", "prune", "--force", "--keep-storage", "8GB", check=False)
+            left = client.docker(engine.env, "ps", "-aq", "--filter", f"label=com.docker.compose.project={project}")
             print(f"\ncompose test figures: { {k: round(v, 1) for k, v in timings.items()} }", file=sys.stderr)
             assert not left.stdout.split(), f"containers left behind: {left.stdout}"
     if engine.owned:
-        assert not engine.before.differences(docker_engine.HostState.capture()), "the host was not restored"
+        assert not engine.before.differences(host_state.HostState.capture()), "the host was not restored"
 
 
 def _worker_containers(stack: ComposeStack) -> list[str]:
@@ -503,7 +502,7 @@ def test_docker_compose_up(compose_stack, tmp_path):
     t = time.monotonic()
     final = wait_final(base, job["id"], timeout_s=RESUME_WAIT_S)
     stack.timings["resume_after_kill_s"] = time.monotonic() - t
-    restarts = docker_engine.docker(stack.env, "inspect", "--format", "{{.RestartCount}}", container).stdout
+    restarts = client.docker(stack.env, "inspect", "--format", "{{.RestartCount}}", container).stdout
     assert int(restarts) >= 1, "the restart policy brought the container back"
     assert final["status"] == "succeeded" and final["attempts"] == 2, (final, stack.logs("worker"))
     assert download_mesh(base, job["id"]).is_watertight
