@@ -1,7 +1,7 @@
 """A Docker engine and base images for marsprint's containers, on machines that have neither.
 
-``tests/test_compose.py`` drives the compose stack through this module, and users without Docker
-Hub build the same local base images with it::
+``tests/test_compose_containers.py`` drives the compose stack through this module, and users
+without Docker Hub build the same local base images with it::
 
     python -m scripts.docker_engine base-images   # on a running engine: prints the env to export
     python -m scripts.docker_engine shell         # private engine, a shell with DOCKER_HOST set
