@@ -21,7 +21,7 @@ import httpx
 import pytest
 
 from scripts.docker_engine import base_images, client, daemon, host_state
-from tests.e2e.helpers import download_mesh, follow_events, submit, wait_final, wait_until
+from tests.e2e.helpers import download_mesh, follow_events, poll, submit, wait_final, wait_until
 from tests.utils.redis_server import free_port
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -40,6 +40,10 @@ STACK_ENV = {
 #: lapse itself, a heartbeat, and the job itself (up to 40 s here).
 RESUME_WAIT_S = 30 + 6 + 6 + 2 + 40 + 30
 
+
+#: Time for the other worker to take over a paused worker's job: its own lease of reaching Redis
+#: before it reaps (it was paused a moment itself), the paused worker's lease lapsing, a heartbeat.
+TAKEOVER_WAIT_S = 6 + 6 + 2 + 60
 
 #: Run inside a worker container: SIGKILL the Celery main process (tini's child, PID 1's).
 KILL_WORKER_MAIN = """
@@ -170,6 +174,11 @@ def _worker_containers(stack: ComposeStack) -> list[str]:
     return stack.run("ps", "--quiet", "worker").stdout.split()
 
 
+def _container_log(stack: ComposeStack, container: str) -> str:
+    done = client.docker(stack.env, "logs", container, check=False)
+    return done.stdout + done.stderr
+
+
 def _demo_scene(tmp_path: Path) -> Path:
     """`make demo`'s pair: the synthetic Mars scene, seed 0."""
     scene = tmp_path / "scene"
@@ -245,6 +254,29 @@ def test_docker_compose_up(compose_stack, tmp_path):
     starts = {j["id"]: [line.split("|")[0].strip() for line in logs if f"job {j['id']}: attempt" in line] for j in jobs}
     assert all(len(where) == 1 for where in starts.values()), starts
     assert len({where[0] for where in starts.values()}) == 2, starts
+
+    # A worker paused (docker pause) past its lease mid-job: the other worker takes the job over,
+    # and the paused one, resumed, finds its attempt superseded and publishes nothing.  Worker B is
+    # paused while the job is queued, so A is the one that starts it.
+    worker_a, worker_b = _worker_containers(stack)
+    client.docker(stack.env, "pause", worker_b)
+    try:
+        job = submit(base, width=640, height=480, seed=13)
+        wait_until(base, job["id"], lambda j: j["status"] == "running" and j["stage"] is not None, 120)
+    finally:
+        client.docker(stack.env, "unpause", worker_b)
+    client.docker(stack.env, "pause", worker_a)
+    t = time.monotonic()
+    try:
+        wait_until(base, job["id"], lambda j: j["attempts"] >= 2, TAKEOVER_WAIT_S, poll_s=0.2)
+        stack.timings["takeover_after_pause_s"] = time.monotonic() - t
+    finally:
+        client.docker(stack.env, "unpause", worker_a)
+    final = wait_final(base, job["id"], timeout_s=180)
+    assert final["status"] == "succeeded" and final["attempts"] == 2, (final, stack.logs("worker"))
+    assert download_mesh(base, job["id"]).is_watertight
+    superseded = f"job {job['id']}: attempt 1 superseded"
+    poll(lambda: _container_log(stack, worker_a), lambda log: superseded in log, "the paused worker's log", 120, 1.0)
     stack.run("up", "--detach", "--no-build", "--no-recreate", "--scale", "worker=1", "worker")
     stack.ready(1, 120)
 
