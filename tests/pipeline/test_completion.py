@@ -293,3 +293,33 @@ def test_strike_fill_continues_a_straight_scarp_exactly():
     bowl = (ii - 20.0) ** 2 + (jj - 25.0) ** 2
     iso = strike_weights(bowl, observed, np.where(observed & (np.hypot(ii - 20, jj - 25) < 16), 1, 0), 1)
     assert iso[1][0] == pytest.approx(iso[1][1], rel=0.05) and iso[1][2] + iso[1][3] < 0.05
+
+
+def test_feature_far_edge_of_an_oblique_view_stays_on_the_ground() -> None:
+    # Ground seen obliquely: inverse depth falls linearly towards the horizon (top rows), with a
+    # little relief.  The unknown band beyond the far edge must continue the ground, not hold the
+    # last range (constant inverse depth), which stands up as a wall in the print.
+    from services.worker.pipeline.completion.fills import blend_fills
+
+    rows, cols = np.mgrid[0:60, 0:80].astype(float)
+    plane = 0.05 + 0.008 * rows  # 1/m: far (small) at the top
+    relief = 0.0005 * np.sin(cols / 4.0) * np.cos(rows / 5.0)
+    w = plane + relief
+    observed = rows >= 25
+    region = ~observed
+    filled, _, _ = blend_fills(w, plane, observed, region, tension_cells=40.0, plane_is_ground=True)
+    spread = np.abs(relief[observed]).max()
+    assert np.abs(filled - plane)[region].max() <= 1.5 * spread
+
+
+def test_feature_plane_tilt_tells_a_rover_view_from_a_frontal_one() -> None:
+    from services.worker.pipeline.completion.terrain import plane_tilt_deg
+
+    calib = STUDY_CALIBRATION
+    assert plane_tilt_deg(np.array([0.0, 0.0, 0.5]), calib) == pytest.approx(0.0)
+    # Level ground 1.9 m below a camera pitched 33° down (a Navcam): 57° from the optical axis.
+    pitch, height = np.radians(33.0), 1.9
+    normal = np.array([0.0, -np.cos(pitch), np.sin(pitch)]) / height  # n·X = 1 on the ground, image y down
+    a, b = normal[0] / calib.fx, normal[1] / calib.fy
+    c = normal[2] - a * calib.cx - b * calib.cy
+    assert plane_tilt_deg(np.array([a, b, c]), calib) == pytest.approx(57.0, abs=0.01)

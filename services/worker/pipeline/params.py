@@ -181,6 +181,13 @@ class CompletionParams(_Frozen):
         "an edge band of 45 % of a 4:3 frame's width (0.36 of its diagonal): the fill there is the slope-free "
         "conservative continuation and carries its growing σ, so it no longer needs a tighter bound.",
     )
+    terrain_ground_tilt_deg: float = Field(
+        45.0,
+        description="A fitted inverse-depth plane tilted more than this from facing the camera is taken as the "
+        "ground seen obliquely (a rover's view), and the conservative fill is kept within the observed relief "
+        "about it; nearer frontal, a tilted fit is as likely relief (a step) as ground, and the fill holds its "
+        "range. 45° is where a fill held at one range starts rising faster than it runs over that ground: a wall.",
+    )
     terrain_max_depth_ratio: float = Field(
         1.5,
         description="Cut triangles whose far/near depth ratio exceeds this: a 50 % jump between adjacent "

@@ -15,7 +15,7 @@ from scipy.sparse import linalg as sparse_linalg
 from services.worker.pipeline.completion.anisotropic import anisotropic_fill, strike_weights
 from services.worker.pipeline.types import BoolArray, FloatArray
 
-__all__ = ["blend_fills", "gradient_correlation_length", "inpaint_residual"]
+__all__ = ["blend_fills", "gradient_correlation_length", "inpaint_residual", "within_relief"]
 
 
 def grid_laplacian(active: BoolArray) -> sparse.csr_matrix:
@@ -142,6 +142,28 @@ def gradient_correlation_length(residual: FloatArray, observed: BoolArray, max_c
     return float(max(min(lengths), 1.0))
 
 
+def within_relief(residual: FloatArray, observed_residual: FloatArray, observed: BoolArray) -> FloatArray:
+    """Clip a filled residual to the range the observed residual spans (its 1st to 99th percentile).
+
+    Parameters
+    ----------
+    residual : (R, C) float64, 1/metres
+        Fill minus the plane.
+    observed_residual : (R, C) float64, 1/metres
+        Data minus the plane (read on ``observed`` cells only).
+    observed : (R, C) bool
+
+    Returns
+    -------
+    clipped : (R, C) float64
+        ``residual`` within the observed relief's range; unchanged where nothing is observed.
+    """
+    if not observed.any():
+        return residual
+    low, high = np.percentile(observed_residual[observed], [1.0, 99.0])
+    return np.clip(residual, low, high)
+
+
 def conservative_fill(w: FloatArray, observed: BoolArray, region: BoolArray, length_cells: float) -> FloatArray:
     """Continue the data without carrying any slope: the nearest observed value, smoothed.
 
@@ -227,7 +249,13 @@ def interpolated_cells(observed: BoolArray, region: BoolArray) -> BoolArray:
 
 
 def blend_fills(
-    w: FloatArray, plane: FloatArray, observed: BoolArray, region: BoolArray, tension_cells: float
+    w: FloatArray,
+    plane: FloatArray,
+    observed: BoolArray,
+    region: BoolArray,
+    tension_cells: float,
+    *,
+    plane_is_ground: bool = False,
 ) -> tuple[FloatArray, FloatArray, float]:
     """Fill inverse depth: the trend where data hold it on both sides, the conservative fill far out.
 
@@ -248,6 +276,9 @@ def blend_fills(
         Unknown cells to fill.
     tension_cells : float
         The cap on ``λ``: the thin plate's reach where the data give no shorter one.
+    plane_is_ground : bool
+        The plane is the ground seen obliquely: the conservative fill stays within the observed
+        relief about it (see :func:`within_relief`) instead of holding the last range.
 
     Returns
     -------
@@ -268,6 +299,10 @@ def blend_fills(
     filled = trend
     if (region & (weight < 1.0 - 1e-9)).any():
         conservative = conservative_fill(w, observed, region, length)
+        if plane_is_ground:
+            # Held at one range beyond an oblique view's far edge, the fill would stand up as a
+            # wall; over ground it stays within the relief the data show about it.
+            conservative = plane + within_relief(conservative - plane, w - plane, observed)
         filled = np.where(region, weight * trend + (1.0 - weight) * conservative, trend)
     share, strike = strike_share(w, plane, observed, region, length)
     if strike is not None:

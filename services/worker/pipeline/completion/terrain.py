@@ -18,7 +18,10 @@ Design (why each step):
   ``ρ(d) = exp(−d² / 2λ²)`` of the distance ``d`` to the nearest observed cell, into a
   **conservative** fill that carries no slope at all (the nearest observed value, smoothed,
   see :func:`.fills.conservative_fill`; the study's diffusion fill done exactly).  So a wide edge
-  band over a ridge or a step does not overshoot.
+  band over a ridge or a step does not overshoot.  Where the plane is tilted past
+  ``terrain_ground_tilt_deg`` it is the ground seen obliquely, and that fill is kept within the
+  relief the data show about it (:func:`.fills.within_relief`): beyond a rover view's far edge a
+  fill holding the last range would stand up as a wall.
 * A hole enclosed by observations takes the trend or the **strike-following** fill (diffusion
   along the strike of the rim's relief, :mod:`.anisotropic`), whichever predicts a held-out
   rim of observed cells ``λ`` wide better (see :func:`.fills.strike_share`): a thin plate bends a
@@ -107,6 +110,28 @@ def fit_inverse_depth_plane(u: FloatArray, v: FloatArray, w: FloatArray, *, iter
     return coeffs
 
 
+def plane_tilt_deg(coeffs: FloatArray, calib: Calibration) -> float:
+    """Angle between a fitted inverse-depth plane's normal and the optical axis, degrees.
+
+    ``w = a·u + b·v + c`` is the scene plane ``n·X = 1`` with ``n = (a·fx, b·fy, c + a·cx + b·cy)``
+    in the camera frame (pinhole back-projection), so the tilt is ``atan(|(n_x, n_y)| / |n_z|)``.
+
+    Parameters
+    ----------
+    coeffs : (3,) float64
+        ``(a, b, c)`` of :func:`fit_inverse_depth_plane`, 1/(metres·pixel) and 1/metres.
+    calib : Calibration
+
+    Returns
+    -------
+    tilt : float, degrees in [0, 90]
+        0 for a plane facing the camera, towards 90 for ground seen at grazing angles.
+    """
+    a, b, c = (float(x) for x in coeffs)
+    normal = np.array([a * calib.fx, b * calib.fy, c + a * calib.cx + b * calib.cy])
+    return float(np.degrees(np.arctan2(np.hypot(normal[0], normal[1]), abs(normal[2]))))
+
+
 def fill_region(observed: BoolArray, max_distance_cells: float) -> BoolArray:
     """Unknown cells the fill may reach.
 
@@ -165,7 +190,8 @@ def terrain_mesh(
     plane = coeffs[0] * uu + coeffs[1] * vv + coeffs[2]
     diagonal_cells = float(np.hypot(*observed.shape))
     region = fill_region(observed, params.terrain_max_extrapolation * diagonal_cells)
-    w_fill, rho, length = blend_fills(w, plane, observed, region, params.terrain_tension_cells)
+    ground = plane_tilt_deg(coeffs, calib) > params.terrain_ground_tilt_deg
+    w_fill, rho, length = blend_fills(w, plane, observed, region, params.terrain_tension_cells, plane_is_ground=ground)
     spread = float(np.std((w - plane)[observed]))
     w_full = np.where(observed, w, w_fill)
     with np.errstate(invalid="ignore", divide="ignore"):
