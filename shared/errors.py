@@ -278,6 +278,12 @@ class StereoGeometryError(CalibrationError):
     code = "invalid_stereo_geometry"
 
 
+class MosaicFrameError(InputError):
+    """Stereo pairs cannot be brought into one frame: other sites or drives without rover positions."""
+
+    code = "mosaic_frames_incompatible"
+
+
 # --- the job service: stores, queue, worker --------------------------------------------------
 
 

@@ -233,6 +233,63 @@ class ResourcesReport(BaseModel):
     peak_rss_mb: float = _f("Largest resident memory of any stage, MiB.")
 
 
+class MosaicPairReport(BaseModel):
+    """One pair of a multi-view job: its points and stereo figures."""
+
+    model_config = _section(
+        "One pair of a multi-view job.",
+        {"pair_id": "702014201", "points": 210000, "frame": "rover(site=17,drive=1064)",
+         "stereo": {"valid_disparity_fraction": 0.81, "median_sigma_px": 0.21, "median_sigma_m": 0.012}},
+    )  # fmt: skip
+
+    pair_id: str = _f("Name of the pair within the job (its spacecraft clock or upload index).")
+    points: int = _f("Measured points kept within the print tolerance.")
+    frame: str = _f("Frame its points were measured in.")
+    stereo: dict[str, Any] = _f("Matcher figures: valid fraction, median σ_d (px) and range σ (m), tolerance cut.")
+    source: dict[str, Any] | None = _f("Provenance of the pair.", default=None)
+
+
+class MosaicFailureReport(BaseModel):
+    """A pair that failed and was skipped."""
+
+    model_config = _section(
+        "A pair that failed and was skipped.",
+        {"pair_id": "702014384", "code": "no_texture", "detail": "left image is nearly uniform"},
+    )
+
+    pair_id: str = _f("Name of the pair.")
+    code: str = _f("Error code of its failure.")
+    detail: str = _f("Why it failed.")
+
+
+class MosaicReport(BaseModel):
+    """Multi-view terrain: the pairs fused, the DEM, how well it is measured and how pairs agree."""
+
+    model_config = _section(
+        "Multi-view jobs only: the pairs fused into one DEM, its measurement and the pairs' agreement.",
+        {"frame": "rover(site=17,drive=1064)", "cell_m": 0.05, "measured_fraction_top": 0.9,
+         "sigma_top_mean_mm": 0.2, "sigma_top_p95_mm": 0.45, "sigma_top_mean_cm": 1.1, "sigma_top_p95_cm": 2.9,
+         "overlap_disagreement_median_m": 0.03, "overlap_disagreement_p95_m": 0.12, "pairs": [], "failures": []},
+    )  # fmt: skip
+
+    pairs: list[MosaicPairReport] = _f("The pairs fused, in job order.")
+    failures: list[MosaicFailureReport] = _f("Pairs that failed and were skipped.", default_factory=list)
+    frame: str = _f("The common frame of the DEM (rover of one site/drive, a site, or a camera).")
+    cell_m: float = _f("DEM cell size, metres.")
+    dem_shape: list[int] = _f("DEM rows, columns.")
+    scale_mm_per_m: float = _f("Print millimetres per metre of ground.")
+    measured_fraction_top: float | None = _f("Measured share of the DEM cells under the print top.", default=None)
+    sigma_top_mean_mm: float | None = _f("Mean 1-σ height of the top at print scale, mm.", default=None)
+    sigma_top_p95_mm: float | None = _f("95th percentile 1-σ height of the top at print scale, mm.", default=None)
+    sigma_top_mean_cm: float | None = _f("Mean 1-σ height of the top, real centimetres.", default=None)
+    sigma_top_p95_cm: float | None = _f("95th percentile 1-σ height of the top, real centimetres.", default=None)
+    overlap_cells: int = _f("Cells measured by two pairs or more.", default=0)
+    overlap_disagreement_median_m: float | None = _f("Median |h_a − h_b| over overlap cells, metres.", default=None)
+    overlap_disagreement_p95_m: float | None = _f(
+        "95th percentile |h_a − h_b| over overlap cells, metres.", default=None
+    )
+
+
 class MetricsReport(BaseModel):
     """Everything one job measured: inputs, each stage's figures, provenance and resources."""
 
@@ -267,6 +324,7 @@ class MetricsReport(BaseModel):
     rectification: RectificationReport | None = _f("Raw frames only: their rectification.", default=None)
     ground_truth: GroundTruthReport | None = _f("Known geometry only: errors against it.", default=None)
     scene: dict[str, Any] | None = _f("Synthetic scenes only: the scene's parameters.", default=None)
+    mosaic: MosaicReport | None = _f("Multi-view jobs only: the pairs fused and the DEM's quality.", default=None)
     resources: ResourcesReport = _f("Time and memory per stage.")
 
     def to_json(self) -> dict[str, Any]:

@@ -36,12 +36,14 @@ STAGES = (
     "camera",
     "rectify",
     "stereo",
+    "stereo_sigma",
     "learned",
     "pointcloud",
     "completion",
     "printable",
     "export",
     "preview",
+    "mosaic",
 )
 #: What the geometry leaf may import from the project besides itself.
 LEAF_ALLOWED = (f"{PIPELINE}.geometry", f"{PIPELINE}.checks", f"{PIPELINE}.types", "shared.errors")

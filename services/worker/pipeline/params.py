@@ -15,6 +15,7 @@ from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field
 
+from services.worker.pipeline.params_mosaic import MosaicParams
 from shared.schemas import JobOptions
 
 
@@ -124,6 +125,27 @@ class StereoParams(_Frozen):
     )
     disparity_margin: float = Field(
         1.15, description="Search 15 % beyond the largest expected disparity so near points are not clipped."
+    )
+    # --- per-pixel disparity uncertainty (stereo_sigma) ---
+    sigma_window: int = Field(
+        5,
+        description="Window side (px) of the SSD cost curvature and the plane-fit dispersion: 5 × 5 has 22 "
+        "degrees of freedom for the plane, yet spans a depth edge by only 2 px.",
+    )
+    sigma_floor_px: float = Field(
+        0.1,
+        description="Smallest σ_d, pixels: sub-pixel interpolation locks towards whole pixels by ~0.1 px "
+        "however strong the texture (synthetic Mars scene: refined-SGBM median error 0.10 px).",
+    )
+    sigma_curvature_scale: float = Field(
+        1.5,
+        description="Multiplier on the Cramér–Rao σ of the SSD curvature: SGM's smoothing and the 1/16 px "
+        "output grid make real errors larger than the bound (synthetic scenes: 97-99 % within 2σ at 1.5).",
+    )
+    sigma_max_px: float = Field(
+        4.0,
+        description="Largest σ_d, pixels, also given where the cost has no minimum at the match: beyond "
+        "~4 px the match says little more than 'somewhere on this ray'.",
     )
 
 
@@ -419,6 +441,7 @@ class PipelineParams(_Frozen):
     synth: SynthParams = Field(default_factory=SynthParams)
     learned: LearnedParams = Field(default_factory=LearnedParams)
     rectify: RectifyParams = Field(default_factory=RectifyParams)
+    mosaic: MosaicParams = Field(default_factory=MosaicParams)
 
 
 DEFAULT_PARAMS = PipelineParams()

@@ -101,10 +101,22 @@ def disparity_search_range(
 
 @dataclass(frozen=True)
 class StereoMatch:
-    """A disparity map, (H, W) float32 pixels (NaN invalid), and a learned matcher's run info (or None)."""
+    """A matched pair's disparity, its per-pixel uncertainty and a learned matcher's run info.
+
+    Attributes
+    ----------
+    disparity : (H, W) float32, pixels
+        NaN invalid.
+    learned_info : dict or None
+        What the learned matcher did (None for classical matchers).
+    sigma_px : (H, W) float32, pixels, or None
+        One-sigma disparity error (:func:`~services.worker.pipeline.stereo_sigma.disparity_sigma`),
+        NaN where the disparity is; None only when the caller asked for no uncertainty.
+    """
 
     disparity: Float32Array
     learned_info: dict[str, Any] | None = None
+    sigma_px: Float32Array | None = None
 
 
 class MatchOptions(TypedDict, total=False):
@@ -122,7 +134,7 @@ def compute_disparity(
     left: Float32Array, right: Float32Array, method: StereoMethod, params: StereoParams, **options: Unpack[MatchOptions]
 ) -> Float32Array:
     """Return :func:`match_pair`'s disparity, (H, W) float32 pixels, NaN invalid."""
-    return match_pair(left, right, method, params, **options).disparity
+    return match_pair(left, right, method, params, with_sigma=False, **options).disparity
 
 
 def match_pair(
@@ -137,6 +149,7 @@ def match_pair(
     iters: int | None = None,
     learned: LearnedConfig | None = None,
     learned_params: LearnedParams | None = None,
+    with_sigma: bool = True,
 ) -> StereoMatch:
     """Match a rectified pair: the left-view disparity and the learned matcher's run information.
 
@@ -158,12 +171,14 @@ def match_pair(
         Weights and device of the learned matchers (None: nothing configured).
     learned_params : LearnedParams, optional
         Tiling and post-processing knobs of the learned matchers (default ``DEFAULT_PARAMS``).
+    with_sigma : bool
+        Estimate the per-pixel uncertainty ``sigma_px`` (default; False skips its ~0.1 s/MP).
 
     Returns
     -------
     StereoMatch
-        ``disparity`` (H, W) float32 in pixels, NaN = invalid; ``learned_info`` for learned
-        matchers.
+        ``disparity`` (H, W) float32 in pixels, NaN = invalid; ``sigma_px`` (H, W) float32
+        pixels; ``learned_info`` for learned matchers.
     """
     check_shape(left, ("H", "W"), "left")
     check_same_shape(left, right, ("left", "right"))
@@ -193,13 +208,28 @@ def match_pair(
         )
         disp = np.asarray(run.disparity)
         check_shape(disp, left.shape, "disparity")
-        return StereoMatch(_invalid_to_nan(disp.astype(np.float32)), dict(run.info))
+        disp = _invalid_to_nan(disp.astype(np.float32))
+        return StereoMatch(disp, dict(run.info), _sigma(left, right, disp, params, None, with_sigma))
     l8, r8 = _to_uint8(left), _to_uint8(right)
+    lr: Float32Array | None = None
     if method is StereoMethod.sgbm:
-        return StereoMatch(_invalid_to_nan(_fixed_to_float(_study_matcher(params, n_disp).compute(l8, r8))))
-    if method is StereoMethod.sgbm_wls:
-        return StereoMatch(_sgbm_wls(l8, r8, params, n_disp))
-    return StereoMatch(_sgbm_refined(l8, r8, params, n_disp))
+        disp = _invalid_to_nan(_fixed_to_float(_study_matcher(params, n_disp).compute(l8, r8)))
+    elif method is StereoMethod.sgbm_wls:
+        disp = _sgbm_wls(l8, r8, params, n_disp)
+    else:
+        disp, lr = _sgbm_refined(l8, r8, params, n_disp)
+    return StereoMatch(disp, None, _sigma(left, right, disp, params, lr, with_sigma))
+
+
+def _sigma(
+    left: Float32Array, right: Float32Array, disp: Float32Array, params: StereoParams,
+    lr: Float32Array | None, wanted: bool,
+) -> Float32Array | None:  # fmt: skip
+    if not wanted:
+        return None
+    from services.worker.pipeline.stereo_sigma import disparity_sigma
+
+    return disparity_sigma(left, right, disp, params, lr_disagreement=lr)
 
 
 def estimate_search_range(left: Float32Array, right: Float32Array, params: StereoParams, cap: int) -> int:
@@ -350,7 +380,8 @@ def _match_padded(matcher: Any, a: npt.NDArray[np.uint8], b: npt.NDArray[np.uint
 
 def _sgbm_refined(
     l8: npt.NDArray[np.uint8], r8: npt.NDArray[np.uint8], params: StereoParams, n_disp: int
-) -> Float32Array:
+) -> tuple[Float32Array, Float32Array]:
+    """Refined left-view disparity and |d_L − d_R| at each consistent left pixel (NaN elsewhere)."""
     matcher = _refined_matcher(params, n_disp)
     pad = n_disp if params.refined_pad_left else 0
     disp_left = _match_padded(matcher, l8, r8, pad)
@@ -358,12 +389,13 @@ def _sgbm_refined(
     mirrored = _match_padded(matcher, np.ascontiguousarray(r8[:, ::-1]), np.ascontiguousarray(l8[:, ::-1]), pad)
     disp_right = np.ascontiguousarray(mirrored[:, ::-1])
     consistent = left_right_consistency(disp_left, disp_right, params.refined_lr_tolerance)
+    lr = lr_disagreement(disp_left, disp_right)
     disp_left[~consistent] = np.nan
     if params.refined_fill_max_gap > 0:
         disp_left = fill_small_gaps(disp_left, params.refined_fill_max_gap)
     if params.refined_median_size > 1:
         disp_left = masked_median(disp_left, params.refined_median_size)
-    return disp_left
+    return disp_left, lr
 
 
 def masked_median(disparity: Float32Array, size: int) -> Float32Array:
@@ -422,6 +454,17 @@ def left_right_consistency(disp_left: Float32Array, disp_right: Float32Array, to
     with np.errstate(invalid="ignore"):
         agree: BoolArray = inside & (np.abs(back - disp_left) <= tolerance)
     return agree
+
+
+def lr_disagreement(disp_left: Float32Array, disp_right: Float32Array) -> Float32Array:
+    """Return |d_L(u) − d_R(u − d_L(u))|, (H, W) float32 pixels; NaN where either is unknown."""
+    check_same_shape(disp_left, disp_right, ("disp_left", "disp_right"))
+    height, width = disp_left.shape
+    target = np.rint(np.arange(width)[None, :] - np.nan_to_num(disp_left, nan=0.0)).astype(np.int64)
+    back = disp_right[np.arange(height)[:, None], np.clip(target, 0, width - 1)]
+    out: Float32Array = np.abs(back - disp_left).astype(np.float32)
+    out[(target < 0) | (target >= width)] = np.nan
+    return out
 
 
 def fill_small_gaps(disparity: Float32Array, max_gap: int) -> Float32Array:

@@ -1,0 +1,96 @@
+"""Knobs of multi-view terrain (:mod:`~services.worker.pipeline.mosaic`), each default with its reason.
+
+A sub-model of :class:`~services.worker.pipeline.params.PipelineParams` (``params.mosaic``),
+kept in its own module so the parameters file stays readable.
+"""
+
+from __future__ import annotations
+
+from pydantic import BaseModel, ConfigDict, Field
+
+
+class MosaicParams(BaseModel):
+    """Points of many pairs in one frame, their depth cut and their fusion into a DEM."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+    print_tolerance_mm: float = Field(
+        0.5,
+        gt=0,
+        description="Keep a point while its 1-σ range error at print scale is ≤ 0.5 mm: a 0.4 mm nozzle "
+        "and 0.2 mm layers cannot show less, and Navcam ranges stay within it to ~15 m on a 120 mm print "
+        "(replaces the fixed 10 m / 25 m depth cut where camera models make depths metric).",
+    )
+    tolerance_rounds: int = Field(
+        4,
+        ge=1,
+        description="Rounds of the tolerance cut: the print scale depends on the extent kept, which shrinks "
+        "as far points go; the kept extent changes < 2 % after 3 rounds on rover pairs.",
+    )
+    extent_percentile: float = Field(
+        1.0,
+        description="The extent of a point set is taken between its 1st and 99th percentiles (per axis), so a "
+        "few stray far points do not set the print scale.",
+    )
+    min_range_m: float = Field(
+        0.5,
+        description="Points nearer than 0.5 m to the left camera are the rover's own deck or a mismatch: a "
+        "mast camera at 1.9 m sees no ground that close.",
+    )
+    cell_print_mm: float = Field(
+        0.375,
+        description="DEM cell at print scale, mm: the solid route's 320 cells over 120 mm, finer than a "
+        "0.4 mm nozzle can show.",
+    )
+    min_cell_samples: float = Field(
+        3.0,
+        description="The DEM cell is grown (×1.25 steps) until the median occupied cell holds ≥ 3 samples: "
+        "a weighted median and a spread need three.",
+    )
+    max_cells: int = Field(
+        1_000_000,
+        description="Largest DEM (cells): 1000 × 1000 is 8 MB per grid, far finer than any print resolves.",
+    )
+    slope_factor: float = Field(
+        0.3,
+        description="Height error from a sample's horizontal displacement along its ray, per metre: terrain "
+        "slopes of ~17° (rock flanks, crater walls) turn a far point's range error into height error.",
+    )
+    outlier_k: float = Field(
+        3.0,
+        description="A sample farther than 3 σ (its own, with the cell's spread floor) from its cell's "
+        "weighted median is rejected (cross-view outliers, radially smeared far rays).",
+    )
+    spread_floor_m: float = Field(
+        0.01,
+        description="Floor (m) of the rejection scale: sub-centimetre relief inside a cell is real, not an outlier.",
+    )
+    max_rejected_fraction: float = Field(
+        0.5,
+        description="A cell losing more than half its sample weight to rejection has samples that disagree "
+        "(a rock edge seen from two sides, a streak): it is not measured, the fill decides it.",
+    )
+    measured_sigma_mm: float = Field(
+        0.5,
+        description="A cell is measured while its fused 1-σ height at print scale is ≤ 0.5 mm (the print "
+        "tolerance above).",
+    )
+    fill_max_hole_m: float = Field(
+        2.0,
+        description="Interior holes up to 2 m across are filled (the shadow of a rock at 10 m); larger empty "
+        "areas stay outside the data.",
+    )
+    fill_tension_cells: float = Field(
+        8.0,
+        description="Tension length of the hole fill, cells: below it the fill bends like a thin plate, "
+        "beyond it relaxes flat (the completion's spline).",
+    )
+    fill_sigma_growth: float = Field(
+        0.1,
+        description="An inferred cell's σ grows by 0.1 m per metre from the nearest measurement: Mars "
+        "regolith's relief decorrelates over metres (10 cm rocks at 1 m spacing).",
+    )
+    overlap_min_samples: int = Field(
+        2,
+        description="A cell counts for the cross-pair disagreement when each of two pairs put ≥ 2 samples in it.",
+    )
