@@ -9,7 +9,7 @@ here, so the pipeline itself reads no settings and does no I/O but writing its a
 from __future__ import annotations
 
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 from shared.config import Settings
 from shared.errors import CancelledError
@@ -80,11 +80,30 @@ def load_raw_pair(left: Path, right: Path, left_model: Path, right_model: Path, 
     from services.worker.pipeline.run import RunInput
 
     limit = settings.max_image_pixels
+    pose = rover_pose_from_file(left_model)
     return RunInput(
         left=load_image(left, name="left", max_pixels=limit),
         right=load_image(right, name="right", max_pixels=limit),
         camera_models=(load_camera_model(left_model), load_camera_model(right_model)),
+        source=pose or None,
     )
+
+
+def rover_pose_from_file(path: Path) -> dict[str, Any]:
+    """Site, drive, rover position and attitude of a raw-image API record file ({} for other files).
+
+    The keys are those of :func:`~services.worker.pipeline.camera.parsers.record_rover_pose`;
+    a PDS3 label or a bare model JSON names no rover pose, so it gives none.
+    """
+    import json
+
+    from services.worker.pipeline.camera.parsers import record_rover_pose
+
+    try:
+        data = json.loads(Path(path).read_text(encoding="utf-8", errors="replace"))
+    except (OSError, ValueError):
+        return {}
+    return record_rover_pose(data) if isinstance(data, dict) else {}
 
 
 def fetch_rover_pair(
@@ -116,12 +135,16 @@ def fetch_rover_pair(
     if should_cancel is not None and should_cancel():
         raise CancelledError("job cancelled after fetching the images", stage="fetch")
     limit = settings.max_image_pixels
+    from services.worker.pipeline.camera.parsers import record_rover_pose
+
     provenance = {
         "mission": source.mission.value,
         "sol": source.sol,
         "sclk": str(source.sclk),
         "camera": source.camera.value,
         **fetched.ids,
+        # Where the rover stood: the frame the pair's points share with other pairs (mosaics).
+        **record_rover_pose(fetched.left_record),
     }
     return RunInput(
         left=load_image(fetched.left_path, name="left", max_pixels=limit),

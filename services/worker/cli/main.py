@@ -15,7 +15,7 @@ from collections.abc import Sequence
 from shared.errors import PipelineError
 
 #: Command modules, in the order ``--help`` lists them.
-COMMANDS = ["demo", "reconstruct", "disparity", "complete", "synth", "fetch", "rectify"]
+COMMANDS = ["demo", "reconstruct", "mosaic", "disparity", "complete", "synth", "fetch", "rectify"]
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -10,6 +10,7 @@ approximate), a PDS3 label's ``GEOMETRIC_CAMERA_MODEL_PARMS`` group, our JSON
 from __future__ import annotations
 
 import json
+import math
 import re
 from dataclasses import replace
 from pathlib import Path
@@ -31,6 +32,7 @@ __all__ = [
     "parse_component_list",
     "parse_pds3_label",
     "record_image_size",
+    "record_rover_pose",
 ]
 
 #: Vectors per model type (C, A, H, V[, O, R[, E]]); CAHVORE adds two scalars (mtype, mparm).
@@ -207,6 +209,44 @@ def _float_or_none(value: Any) -> float | None:
         return float(value)
     except (TypeError, ValueError):
         raise CameraModelError(f"expected a number, got {value!r}", value=value) from None
+
+
+def record_rover_pose(record: dict[str, Any]) -> dict[str, Any]:
+    """Where the rover stood for a raw-image API record: site, drive, position and attitude.
+
+    Parameters
+    ----------
+    record : dict
+        A Mars 2020 or MSL raw-image record (``site``, ``drive``, ``extended.xyz`` or ``xyz``,
+        ``attitude`` or ``extended.attitude``).
+
+    Returns
+    -------
+    dict
+        ``site`` (int) and ``drive`` (str) when given; ``rover_xyz`` (3 floats, metres, the
+        rover frame's origin in the site frame) and ``rover_attitude`` (4 floats, quaternion
+        w, x, y, z rotating rover vectors into site axes) when given and well-formed.  Keys that
+        the record lacks are left out.
+    """
+    ext = record.get("extended") if isinstance(record.get("extended"), dict) else {}
+    out: dict[str, Any] = {}
+    site, drive = record.get("site", ext.get("site")), record.get("drive", ext.get("drive"))
+    if site not in (None, "", "UNK"):
+        try:
+            out["site"] = int(site)
+        except (TypeError, ValueError):
+            pass
+    if drive not in (None, "", "UNK"):
+        out["drive"] = str(drive).strip()
+    for key, names, size in (("rover_xyz", ("xyz",), 3), ("rover_attitude", ("attitude",), 4)):
+        for name in names:
+            try:
+                vec = _vector_text(record.get(name, ext.get(name)))
+            except (CameraModelError, TypeError, ValueError):
+                vec = None
+            if vec is not None and len(vec) == size and all(math.isfinite(v) for v in vec):
+                out[key] = vec
+    return out
 
 
 def record_image_size(record: dict[str, Any]) -> tuple[int, int] | None:
