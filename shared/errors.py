@@ -278,6 +278,45 @@ class StereoGeometryError(CalibrationError):
     code = "invalid_stereo_geometry"
 
 
+# --- digital elevation models and print regions --------------------------------------------
+
+
+class DemError(InputError):
+    """An uploaded DEM file is not a readable raster (not a GeoTIFF, truncated, corrupt)."""
+
+    code = "invalid_dem"
+
+
+class DemBandsError(DemError):
+    """A DEM raster has several bands and none is named as the height (an image, not a DEM)."""
+
+    code = "dem_bands_unsupported"
+
+
+class DemGeoreferenceError(DemError):
+    """A DEM raster has no usable georeferencing: no transform, rotated or non-square cells, no scale."""
+
+    code = "dem_not_georeferenced"
+
+
+class DemNoDataError(DemError):
+    """A DEM raster holds no valid height (every cell nodata or non-finite)."""
+
+    code = "dem_no_data"
+
+
+class DemTooLargeError(DemError):
+    """A DEM raster has more cells than the deployment accepts."""
+
+    code = "dem_too_large"
+
+
+class RegionOutsideDataError(InputError):
+    """The requested print region holds no measured terrain (it lies outside the data)."""
+
+    code = "region_outside_data"
+
+
 # --- the job service: stores, queue, worker --------------------------------------------------
 
 

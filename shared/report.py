@@ -251,10 +251,19 @@ class MetricsReport(BaseModel):
 
     schema_version: int = _f("Layout version of the report.", default=REPORT_SCHEMA_VERSION)
     options: JobOptions = _f("The options the job ran with (raw frames: with their depth range).")
-    input: InputReport = _f("The pair as given and as matched.")
-    stereo: StereoReport = _f("Matcher and disparity metrics.")
-    cloud: CloudReport = _f("The visible point cloud.")
-    completion: CompletionReport = _f("The completed surface.")
+    input: InputReport | None = _f("The pair as given and as matched (absent for DEM prints).", default=None)
+    stereo: StereoReport | None = _f("Matcher and disparity metrics (absent for DEM prints).", default=None)
+    cloud: CloudReport | None = _f("The visible point cloud (absent for DEM prints).", default=None)
+    completion: CompletionReport | None = _f("The completed surface (absent for DEM prints).", default=None)
+    dem: dict[str, Any] | None = _f(
+        "DEM prints only (a fused or uploaded DEM): shape, cell_m, origin_m, frame, data_fraction, "
+        "measured_fraction, sigma_m {mean, p95}, samples.",
+        default=None,
+    )
+    mosaic: dict[str, Any] | None = _f(
+        "Multi-pair jobs only: per-pair facts, failed pairs, cross-pair disagreement in the overlaps.",
+        default=None,
+    )
     printable: PrintableReport = _f("The printable solid.")
     artifacts: list[str] = _f("Files the job wrote.")
     notes: list[str] = _f("What a reader must know (inferred regions, assumed calibration).")

@@ -12,9 +12,11 @@ from shared.schemas.options import (
     STUDY_CALIBRATION,
     Calibration,
     CompletionMethod,
+    Footprint,
     JobOptions,
     OutputFormat,
     PrintMode,
+    Region,
     StereoMethod,
 )
 from shared.schemas.service import (
@@ -47,6 +49,7 @@ __all__ = [
     "Calibration",
     "CompletionMethod",
     "ErrorResponse",
+    "Footprint",
     "GPU_STEREO_METHODS",
     "HealthStatus",
     "IMAGE_KINDS",
@@ -64,6 +67,7 @@ __all__ = [
     "PrintMode",
     "RAW_FRAMES_DEPTH_MAX_M",
     "ReadyStatus",
+    "Region",
     "RoverCamera",
     "RoverMission",
     "RoverSource",

@@ -2,9 +2,9 @@
 
 Owns :class:`JobOptions` (every user-settable default and bound, with the reason for each),
 :class:`Calibration` (pinhole + baseline, and its loaders), the method and format enums they use
-(``StereoMethod``, ``CompletionMethod``, ``PrintMode``, ``OutputFormat``) and the study's fixed
-calibration.  Shared by the API, the worker, the CLI and the pipeline; the job service's own
-contract (requests, job records, task payloads) is :mod:`shared.schemas.service`.
+(``StereoMethod``, ``CompletionMethod``, ``PrintMode``, ``OutputFormat``, ``Footprint``), the print
+``Region`` and the study's fixed calibration.  Shared by the API, the worker, the CLI and the
+pipeline; the job service's own contract (requests, job records, task payloads) is :mod:`shared.schemas.service`.
 """
 
 from __future__ import annotations
@@ -67,6 +67,53 @@ class OutputFormat(StrEnum):
     stl = "stl"
     obj = "obj"
     threemf = "3mf"
+
+
+class Footprint(StrEnum):
+    """Which part of the ground the print covers."""
+
+    #: the outline follows the well-measured cells (largest component, holes kept as inferred,
+    #: outline smoothed); walls follow it, concave allowed
+    measured = "measured"
+    #: the largest axis-aligned rectangle inside the data that is >= 90 % measured
+    rectangle = "rectangle"
+    #: the largest disc about the measured centroid that is >= 90 % measured
+    disc = "disc"
+    #: the bounding rectangle of the data (the tile of earlier releases)
+    bbox = "bbox"
+    #: the rectangle ``JobOptions.region`` names, metres in the job's frame
+    region = "region"
+
+
+class Region(BaseModel):
+    """A print region: east/north bounds in metres, in the job's frame.
+
+    The frame is the one the terrain is gridded in: the rover or site frame's ground axes for
+    rover pairs with camera models (e = right/east, n = forward/north), the robust ground frame
+    of an uploaded pair (x right, y forward, origin at the ground's robust centroid), or a
+    GeoTIFF's projected coordinates.
+    """
+
+    model_config = ConfigDict(extra="forbid", frozen=True, json_schema_extra={"examples": [
+        {"e_min": -4.0, "e_max": 4.0, "n_min": 1.0, "n_max": 9.0}]})  # fmt: skip
+
+    e_min: float = Field(description="West (left) bound, metres.")
+    e_max: float = Field(description="East (right) bound, metres.")
+    n_min: float = Field(description="South (near) bound, metres.")
+    n_max: float = Field(description="North (far) bound, metres.")
+
+    @field_validator("e_min", "e_max", "n_min", "n_max")
+    @classmethod
+    def _finite(cls, v: float) -> float:
+        if not math.isfinite(v):
+            raise ValueError("must be a finite number")
+        return v
+
+    @model_validator(mode="after")
+    def _ordered(self) -> Region:
+        if not (self.e_max > self.e_min and self.n_max > self.n_min):
+            raise ValueError("a region needs e_max > e_min and n_max > n_min")
+        return self
 
 
 class Calibration(BaseModel):
@@ -236,6 +283,19 @@ class JobOptions(BaseModel):
         description="Voxel route: cells along the longest side. Default 220 (the study); below 32 relief is lost, "
         "above 512 memory grows past a worker's share.",
     )
+    footprint: Footprint = Field(
+        default=Footprint.measured,
+        description="Which ground the print covers. Default measured: the outline follows the well-measured "
+        "terrain (walls follow it, concave allowed), so the top is measurement, not fill (a rover view's "
+        "bounding tile was 42 % flat fill); rectangle and disc are the largest such shapes >= 90 % measured, "
+        "bbox the bounding tile, region the `region` bounds.",
+        examples=["measured"],
+    )
+    region: Region | None = Field(
+        default=None,
+        description="Print region (e/n bounds, metres, the job's frame); required with footprint=region and "
+        "only then. Default none.",
+    )
     raft_iters: int | None = Field(
         default=None,
         ge=1,
@@ -252,6 +312,14 @@ class JobOptions(BaseModel):
     def _depth_range(self) -> JobOptions:
         if self.depth_max_m <= self.depth_min_m:
             raise ValueError("depth_max_m must exceed depth_min_m")
+        return self
+
+    @model_validator(mode="after")
+    def _region_with_footprint(self) -> JobOptions:
+        if self.footprint is Footprint.region and self.region is None:
+            raise ValueError("footprint=region needs a region (e_min, e_max, n_min, n_max)")
+        if self.region is not None and self.footprint is not Footprint.region:
+            raise ValueError("a region is given only with footprint=region")
         return self
 
     def for_raw_frames(self) -> JobOptions:

@@ -44,6 +44,10 @@ ARTIFACT_MEDIA_TYPES: dict[str, str] = {
     "depth.npy": "application/octet-stream",
     "visible_points.ply": "application/octet-stream",
     "completed.ply": "application/octet-stream",
+    # DEM prints (fused pairs, uploaded DEMs): the grid as a GeoTIFF, the solid coloured by its sigma.
+    "dem.tif": "image/tiff",
+    "uncertainty.ply": "application/octet-stream",
+    "uncertainty.obj": "model/obj",
 }
 
 #: Image kinds the API accepts, as (file extension, media type); sniffed from magic bytes.

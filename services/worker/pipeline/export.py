@@ -34,8 +34,11 @@ __all__ = [
     "write_ply_mesh",
     "write_ply_points",
     "colorize_disparity",
+    "write_dem_artifacts",
+    "write_dem_geotiff",
     "write_disparity_png",
     "write_job_artifacts",
+    "write_printable_files",
     "write_stl",
 ]
 
@@ -112,7 +115,23 @@ def write_job_artifacts(
     np.save(out_dir / "depth.npy", np.asarray(depth, dtype=np.float32))
     write_ply_points(out_dir / "visible_points.ply", visible_points)
     write_ply_mesh(out_dir / "completed.ply", completed)
-    written = list(JOB_ARRAYS)
+    return [*JOB_ARRAYS, *write_printable_files(out_dir, printed, formats, header=header, metadata=metadata)]
+
+
+def write_printable_files(
+    out_dir: Path, printed: Mesh, formats: Sequence[OutputFormat], *, header: Sequence[str], metadata: Mapping[str, str]
+) -> list[str]:
+    """Write ``printable.<ext>`` for each format into ``out_dir``; return the names written.
+
+    Parameters
+    ----------
+    out_dir : Path
+    printed : Mesh
+        Printable solid, millimetres.
+    formats : sequence of OutputFormat
+    header, metadata : OBJ comment lines and 3MF metadata.
+    """
+    written = []
     for fmt in formats:
         path = out_dir / f"printable.{fmt.value}"
         if fmt is OutputFormat.stl:
@@ -123,6 +142,57 @@ def write_job_artifacts(
             write_3mf(path, printed, metadata=metadata)
         written.append(path.name)
     return written
+
+
+#: Files a DEM print writes besides the printable formats and the preview.
+DEM_FILES = ("dem.tif", "uncertainty.ply", "uncertainty.obj")
+
+
+def write_dem_artifacts(
+    out_dir: Path,
+    dem: Any,
+    printed: Mesh,
+    formats: Sequence[OutputFormat],
+    *,
+    header: Sequence[str],
+    metadata: Mapping[str, str],
+) -> list[str]:
+    """Write a DEM print's files into ``out_dir``: ``dem.tif``, the printable formats, the σ meshes.
+
+    Parameters
+    ----------
+    out_dir : Path
+    dem : Dem
+        The DEM printed (``dem.tif``: height, sigma, sample count, measured flag).
+    printed : Mesh
+        Printable solid, millimetres, with per-vertex ``sigma`` (print mm).
+    formats : sequence of OutputFormat
+    header, metadata : OBJ comment lines and 3MF metadata (the σ summary is added to both).
+
+    Returns
+    -------
+    list of str
+        Names written: ``dem.tif``, ``printable.<ext>``, ``uncertainty.ply`` and ``uncertainty.obj``
+        (the solid coloured by its height σ, :func:`~services.worker.pipeline.demfiles.sigma_colors`).
+    """
+    from services.worker.pipeline import demfiles
+
+    demfiles.write_dem_geotiff(out_dir / "dem.tif", dem)
+    summary = demfiles.sigma_summary(printed)
+    meta = {**metadata, **summary}
+    lines = [*header, "sigma: " + ", ".join(f"{k}={v}" for k, v in summary.items())]
+    written = ["dem.tif", *write_printable_files(out_dir, printed, formats, header=lines, metadata=meta)]
+    ramp = demfiles.sigma_colors(printed.sigma)
+    write_ply_mesh(out_dir / "uncertainty.ply", printed, colors=ramp)
+    write_obj(out_dir / "uncertainty.obj", printed, header_lines=[*lines, demfiles.RAMP_LEGEND], colors=ramp)
+    return [*written, "uncertainty.ply", "uncertainty.obj"]
+
+
+def write_dem_geotiff(path: str | Path, dem: Any) -> None:
+    """Write a DEM as a GeoTIFF (``dem.tif``); see :func:`~services.worker.pipeline.demfiles.write_dem_geotiff`."""
+    from services.worker.pipeline import demfiles
+
+    demfiles.write_dem_geotiff(Path(path), dem)
 
 
 def colorize_disparity(disparity: npt.NDArray[np.floating]) -> npt.NDArray[np.uint8]:
@@ -198,7 +268,9 @@ def write_stl(path: str | Path, mesh: Mesh) -> None:
         fh.write(data.tobytes())
 
 
-def write_obj(path: str | Path, mesh: Mesh, *, header_lines: Sequence[str] = ()) -> None:
+def write_obj(
+    path: str | Path, mesh: Mesh, *, header_lines: Sequence[str] = (), colors: np.ndarray | None = None
+) -> None:
     """Write a Wavefront OBJ with per-vertex colours (``v x y z r g b``, colours in 0..1).
 
     Parameters
@@ -207,8 +279,10 @@ def write_obj(path: str | Path, mesh: Mesh, *, header_lines: Sequence[str] = ())
     mesh : Mesh
     header_lines : sequence of str
         Written first as ``#`` comments (credit line, job id, …); newlines inside are split.
+    colors : (n, 3) uint8, optional
+        Vertex colours; default :func:`vertex_colors` (observed / inferred).
     """
-    rgb = vertex_colors(mesh) / 255.0
+    rgb = (vertex_colors(mesh) if colors is None else np.asarray(colors)) / 255.0
     v = mesh.vertices
     lines = [f"# {part}".rstrip() for line in header_lines for part in str(line).splitlines() or [""]]
     lines.append(f"# vertices {mesh.n_vertices}, faces {mesh.n_faces}; colour: observed "
@@ -284,29 +358,41 @@ def write_3mf(path: str | Path, mesh: Mesh, *, metadata: Mapping[str, str] | Non
             zf.writestr(info, data, compresslevel=1)
 
 
-def write_ply_mesh(path: str | Path, mesh: Mesh) -> None:
-    """Write a binary little-endian PLY mesh with observed/inferred vertex colours.
+def write_ply_mesh(path: str | Path, mesh: Mesh, *, colors: np.ndarray | None = None) -> None:
+    """Write a binary little-endian PLY mesh with vertex colours (and σ, when the mesh has one).
 
     Parameters
     ----------
     path : str or Path
     mesh : Mesh
-        Positions are stored as float32 (ample for metres or millimetres at print scale).
+        Positions are stored as float32 (ample for metres or millimetres at print scale).  A mesh
+        with ``sigma`` gains a float ``sigma`` vertex property (its unit, NaN where none) and a
+        uchar ``observed`` flag.
+    colors : (n, 3) uint8, optional
+        Vertex colours; default :func:`vertex_colors` (observed / inferred).
     """
-    vertex = np.dtype([("xyz", "<f4", 3), ("rgb", "u1", 3)])
-    vdata = np.empty(mesh.n_vertices, dtype=vertex)
+    fields: list[tuple[str, str] | tuple[str, str, int]] = [("xyz", "<f4", 3), ("rgb", "u1", 3)]
+    if mesh.sigma is not None:
+        fields += [("sigma", "<f4"), ("observed", "u1")]
+    vdata = np.empty(mesh.n_vertices, dtype=np.dtype(fields))
     vdata["xyz"] = mesh.vertices
-    vdata["rgb"] = vertex_colors(mesh)
+    vdata["rgb"] = vertex_colors(mesh) if colors is None else colors
+    extra = ""
+    if mesh.sigma is not None:
+        vdata["sigma"] = mesh.sigma
+        vdata["observed"] = mesh.observed
+        extra = "property float sigma\nproperty uchar observed\n"
     face = np.dtype([("n", "u1"), ("idx", "<i4", 3)])
     fdata = np.empty(mesh.n_faces, dtype=face)
     fdata["n"] = 3
     if mesh.n_faces:
         fdata["idx"] = mesh.faces
     header = (
-        "ply\nformat binary_little_endian 1.0\ncomment marsprint mesh; red = observed, blue-grey = inferred\n"
-        f"element vertex {mesh.n_vertices}\nproperty float x\nproperty float y\nproperty float z\n"
-        "property uchar red\nproperty uchar green\nproperty uchar blue\n"
-        f"element face {mesh.n_faces}\nproperty list uchar int vertex_indices\nend_header\n"
+        "ply\nformat binary_little_endian 1.0\ncomment marsprint mesh; "
+        + ("red = observed, blue-grey = inferred" if colors is None else "colours: height sigma ramp")
+        + f"\nelement vertex {mesh.n_vertices}\nproperty float x\nproperty float y\nproperty float z\n"
+        "property uchar red\nproperty uchar green\nproperty uchar blue\n" + extra
+        + f"element face {mesh.n_faces}\nproperty list uchar int vertex_indices\nend_header\n"
     )
     with open(path, "wb") as fh:
         fh.write(header.encode("ascii"))

@@ -18,6 +18,7 @@ import numpy as np
 import numpy.typing as npt
 
 from services.worker.pipeline.checks import check_shape
+from services.worker.pipeline.geometry.dem import Dem
 from services.worker.pipeline.geometry.image import to_grey
 from services.worker.pipeline.params import InputParams
 from shared.errors import (
@@ -139,6 +140,34 @@ def _pil_to_array(im: Any, name: str) -> npt.NDArray[np.uint8 | np.uint16]:
             raise ImageFormatError(f"{name}: 32-bit integer pixels outside 0..65535", file=name, mode=mode)
         return arr.astype(np.uint16)
     raise ImageFormatError(f"{name}: pixel mode {mode} is not supported (8/16-bit grey or RGB)", file=name, mode=mode)
+
+
+def load_dem(path: str | Path, *, max_pixels: int) -> Dem:
+    """Read an uploaded GeoTIFF DEM (an orbital terrain model, or a ``dem.tif`` marsprint wrote).
+
+    Parameters
+    ----------
+    path : str or Path
+    max_pixels : int
+        Largest accepted width × height (checked from the header, before any cell is read).
+
+    Returns
+    -------
+    Dem
+        Heights in metres, rows northward, cells square in metres; a one-band file has every
+        valid cell measured and no sigma.
+
+    Raises
+    ------
+    DemError
+        ``invalid_dem``: not a readable GeoTIFF; its subclasses name the rest:
+        ``dem_too_large``, ``dem_bands_unsupported`` (several bands that are not marsprint's),
+        ``dem_not_georeferenced`` (no transform, rotated, non-square or degree cells) and
+        ``dem_no_data`` (every cell nodata).
+    """
+    from services.worker.pipeline.demfiles import read_dem_geotiff
+
+    return read_dem_geotiff(Path(path), max_pixels=max_pixels)
 
 
 def load_calibration(source: str | Path | bytes | dict[str, Any]) -> Calibration:

@@ -15,7 +15,7 @@ from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field
 
-from shared.schemas import JobOptions
+from shared.schemas import Footprint, JobOptions
 
 
 class _Frozen(BaseModel):
@@ -205,6 +205,7 @@ class PrintParams(_Frozen):
     print_size_mm: float = _job_option("print_size_mm")
     base_thickness_mm: float = _job_option("base_thickness_mm")
     vertical_exaggeration: float = _job_option("vertical_exaggeration")
+    footprint: Footprint = _job_option("footprint")
     ground_iterations: int = Field(
         10, description="Reweighted plane-fit rounds for the ground frame: rocks and strays lose weight in < 10."
     )
@@ -215,6 +216,20 @@ class PrintParams(_Frozen):
         0.1,
         description="Solid route: trim footprint-rectangle edge rows/columns whose surface coverage is below 10 % "
         "(stray fragments, wedge tips); the near edge of an oblique view keeps ≥ 15 % of the far width.",
+    )
+    footprint_smooth_cells: int = Field(
+        3,
+        ge=0,
+        description="Footprint `measured`: the outline is opened then closed by a disc of 3 grid cells (about "
+        "1.1 mm at 320 cells over 120 mm), so strays, one-cell spurs and notches finer than a 0.4 mm nozzle's "
+        "few wall lines go; 0 follows the measured cells exactly.",
+    )
+    footprint_min_measured: float = Field(
+        0.9,
+        gt=0,
+        le=1,
+        description="Footprints `rectangle` and `disc`: the shape must be >= 90 % measured (issue 13: a rover "
+        "tile's top was 42 % inferred fill; at 10 % fill the print reads as measurement).",
     )
     voxel_sample_spacing: float = Field(
         0.5, description="Voxel route: surface samples every half voxel, so every voxel a triangle crosses is hit."

@@ -1,7 +1,8 @@
 """The job's metrics report: measure every stage's output and assemble the typed ``MetricsReport``.
 
-``run.reconstruct`` hands the stage outputs to :func:`measure` (the ``metrics`` stage), then
-:func:`assemble` adds the artifact list and resources and validates the whole report against
+``run.reconstruct`` hands the stage outputs to :func:`measure` (the ``metrics`` stage) and
+``dem_job.print_dem_job`` its DEM and print to :func:`measure_dem`; then :func:`assemble`
+adds the artifact list and resources and validates the whole report against
 ``shared.report.MetricsReport``; :func:`write` stores it as ``metrics.json``.  Provenance text
 for file headers (:func:`provenance_lines`) and the preview title live here too.
 """
@@ -25,6 +26,7 @@ from shared.schemas import Calibration, JobOptions
 if TYPE_CHECKING:
     from services.worker.pipeline.camera import CameraModel
     from services.worker.pipeline.completion import CompletionResult
+    from services.worker.pipeline.geometry.dem import Dem
     from services.worker.pipeline.printable import PrintableResult
     from services.worker.pipeline.rectify import RectifiedPair
     from services.worker.pipeline.run import RunInput
@@ -151,6 +153,7 @@ def measure(
             "repair_deviation": printability_metrics.repair_deviation(
                 apply_transform(printed.transform, mesh.vertices[mesh.observed]), printed.mesh
             ),
+            **_footprint_figures(printed.report),
         },
         "notes": [INFERRED_NOTE] + ([ASSUMED_CALIBRATION_NOTE] if out.calibration_assumed else []),
     }
@@ -164,6 +167,113 @@ def measure(
     if job.scene is not None:
         sections["scene"] = job.scene
     return sections
+
+
+#: Footprint facts of the printable stage's report copied into the report's printable section.
+_FOOTPRINT_KEYS = ("footprint", "cells", "measured_node_fraction", "grid_shape", "cell_mm", "filled_fraction")
+
+#: Measured DEM cells compared with the print for its repair deviation (a fixed stride above it).
+_DEVIATION_SAMPLES = 20_000
+
+
+def _footprint_figures(report: dict[str, Any]) -> dict[str, Any]:
+    return {k: report[k] for k in _FOOTPRINT_KEYS if k in report}
+
+
+def measure_dem(
+    dem: Dem, options: JobOptions, printed: PrintableResult, source: dict[str, Any] | None
+) -> dict[str, Any]:
+    """Measure a DEM print: the report's ``options``, ``dem``, ``printable`` (+ provenance) sections.
+
+    Parameters
+    ----------
+    dem : Dem
+        The DEM printed (metres).
+    options : JobOptions
+    printed : PrintableResult
+        ``print_dem``'s result: ``mesh.sigma`` in print mm, ``transform`` DEM metres → print mm.
+    source : dict or None
+        Provenance for the report.
+
+    Returns
+    -------
+    dict
+        ``printable`` adds to the single-pair figures ``measured_fraction`` (area of the top that
+        is measured), ``sigma_top_mm`` / ``sigma_top_cm`` (``mean``, ``p95`` of the top's height
+        sigma at print scale and in real centimetres) and the footprint's facts; ``dem`` describes
+        the grid (shape, cell, frame, measured and data fractions, sigma and sample counts).
+    """
+    from services.worker.pipeline.printable import apply_transform
+
+    mesh = printed.mesh
+    figures = printability_metrics.printability_metrics(mesh, printed.report)
+    e, n = dem.cell_centres()
+    ee, nn = np.meshgrid(e, n)
+    keep = dem.measured & np.isfinite(dem.height)
+    points = np.column_stack([ee[keep], nn[keep], dem.height[keep]])
+    if points.shape[0] > _DEVIATION_SAMPLES:
+        points = points[:: -(-points.shape[0] // _DEVIATION_SAMPLES)]
+    mapped = apply_transform(printed.transform, points)
+    z_scale = float(printed.transform[2, 2])  # print mm per real metre of height
+    n_top = int(printed.report.get("top_vertices", mesh.n_vertices))
+    sigma_mm = np.asarray(mesh.sigma if mesh.sigma is not None else np.full(mesh.n_vertices, np.nan))[:n_top]
+    sigma_mm = sigma_mm[np.isfinite(sigma_mm)]
+    sections: dict[str, Any] = {
+        "schema_version": REPORT_SCHEMA_VERSION,
+        "options": options.model_dump(mode="json"),
+        "dem": _dem_figures(dem),
+        "printable": {
+            "print_mode": "solid",
+            **figures,
+            "measured_fraction": 1.0 - figures["inferred_fraction"],
+            "repair_deviation": printability_metrics.repair_deviation(_on_footprint(mapped, printed), mesh),
+            "sigma_top_mm": _spread(sigma_mm),
+            "sigma_top_cm": _spread(sigma_mm / z_scale * 100.0),
+            **_footprint_figures(printed.report),
+            "dem_cell_m": printed.report.get("dem_cell_m", dem.cell_m),
+        },
+        "notes": [INFERRED_NOTE],
+    }
+    if source is not None:
+        sections["source"] = source
+        if source.get("mission"):
+            sections["credit"] = NASA_CREDIT
+    return sections
+
+
+def _on_footprint(mapped: np.ndarray, printed: PrintableResult) -> np.ndarray:
+    """Keep the mapped points that lie over the print's top (outside it nothing was printed to move)."""
+    cell = float(printed.report["cell_mm"])
+    top = printed.mesh.vertices[: int(printed.report["top_vertices"])]
+    shape = printed.report["grid_shape"]
+    node = np.zeros(shape, dtype=bool)
+    node[np.rint(top[:, 1] / cell).astype(int), np.rint(top[:, 0] / cell).astype(int)] = True
+    ij = np.rint(mapped[:, :2] / cell).astype(int)
+    inside = (ij[:, 0] >= 0) & (ij[:, 1] >= 0) & (ij[:, 0] < shape[1]) & (ij[:, 1] < shape[0])
+    inside[inside] = node[ij[inside, 1], ij[inside, 0]]
+    return np.asarray(mapped[inside])
+
+
+def _spread(values: np.ndarray) -> dict[str, float | None]:
+    if values.size == 0:
+        return {"mean": None, "p95": None}
+    return {"mean": float(values.mean()), "p95": float(np.percentile(values, 95))}
+
+
+def _dem_figures(dem: Dem) -> dict[str, Any]:
+    data = np.isfinite(dem.height)
+    sigma = dem.sigma[data & np.isfinite(dem.sigma)]
+    h, w = dem.shape
+    return {
+        "shape": [h, w],
+        "cell_m": float(dem.cell_m),
+        "origin_m": [float(v) for v in dem.origin],
+        "frame": dem.frame,
+        "data_fraction": float(data.mean()),
+        "measured_fraction": float((dem.measured & data).sum() / max(int(data.sum()), 1)),
+        "sigma_m": _spread(sigma),
+        "samples": int(np.asarray(dem.count, dtype=np.int64).sum()),
+    }
 
 
 def assemble(sections: dict[str, Any], artifacts: list[str], resources: dict[str, Any]) -> MetricsReport:

@@ -155,7 +155,7 @@ def reconstruct(job: RunInput, ctx: RunContext) -> MetricsReport:
         printed = printable.make_printable(
             completed.mesh, options.print_mode, params.printing, up=job.up, print_size_mm=options.print_size_mm,
             base_thickness_mm=options.base_thickness_mm, vertical_exaggeration=options.vertical_exaggeration,
-            voxel_resolution=options.voxel_resolution,
+            voxel_resolution=options.voxel_resolution, footprint=options.footprint, region=options.region,
         )  # fmt: skip
     with _stage(ctx, clock, "export"):
         header = report.provenance_lines(job.source, options)

@@ -29,18 +29,27 @@ class Mesh:
         Vertex indices, counter-clockwise seen from outside / from the camera.
     observed : (n,) bool
         True where the vertex lies within τ of a visible (measured) point; False = inferred.
+    meta : dict
+        Free-form facts (units, route, source path).
+    sigma : (n,) float64 or None
+        One-sigma height uncertainty per vertex, in the mesh's length unit (print millimetres
+        for printable meshes, vertical exaggeration included); NaN where there is no estimate
+        (walls, base).  None when the mesh carries none (single-pair completion meshes).
     """
 
     vertices: FloatArray
     faces: IntArray
     observed: BoolArray
     meta: dict[str, Any] = field(default_factory=dict)
+    sigma: FloatArray | None = None
 
     def __post_init__(self) -> None:
         check_shape(self.vertices, ("N", 3), "vertices")
         if self.faces.size:
             check_shape(self.faces, ("M", 3), "faces")
         check_shape(self.observed, (self.vertices.shape[0],), "observed")
+        if self.sigma is not None:
+            check_shape(self.sigma, (self.vertices.shape[0],), "sigma")
 
     @property
     def n_vertices(self) -> int:

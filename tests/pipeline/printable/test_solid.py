@@ -1,4 +1,4 @@
-"""The solid route on analytic terrain sheets, and the height-grid solid it closes."""
+"""The solid route's whole-tile footprint (``bbox``) on analytic terrain sheets, and the grid solid it closes."""
 
 from __future__ import annotations
 
@@ -14,9 +14,12 @@ from shared.schemas import PrintMode
 from tests.pipeline.printable.helpers import PARAMS, WORLD_UP_IN_CAMERA, fragments, sheet_volume, sine_sheet
 from tests.utils.meshes import assert_printable
 
+#: The tile of earlier releases: the bounding rectangle of the surface, edges trimmed.
+BBOX = PARAMS.model_copy(update={"footprint": "bbox"})
+
 
 def test_solid_oblique_sheet_is_one_watertight_solid_with_analytic_volume():
-    result = make_printable(sine_sheet(), PrintMode.solid, PARAMS)
+    result = make_printable(sine_sheet(), PrintMode.solid, BBOX)
     report, v = result.report, result.mesh.vertices
     assert_printable(report)
     assert report["euler_number"] == 2
@@ -32,8 +35,8 @@ def test_solid_oblique_sheet_is_one_watertight_solid_with_analytic_volume():
 
 
 def test_solid_vertical_exaggeration_scales_relief_only():
-    plain = make_printable(sine_sheet(), "solid", PARAMS)
-    tall = make_printable(sine_sheet(), "solid", PARAMS, vertical_exaggeration=2.5)
+    plain = make_printable(sine_sheet(), "solid", BBOX)
+    tall = make_printable(sine_sheet(), "solid", BBOX, vertical_exaggeration=2.5)
     n_top = int(np.prod(plain.report["grid_shape"]))
     relief = [np.ptp(r.mesh.vertices[:n_top, 2]) for r in (plain, tall)]
     assert relief[1] == pytest.approx(2.5 * relief[0], rel=1e-6)
@@ -43,7 +46,7 @@ def test_solid_vertical_exaggeration_scales_relief_only():
 
 
 def test_solid_keyword_overrides_beat_params():
-    params = PARAMS.model_copy(update={"print_size_mm": 200.0, "base_thickness_mm": 1.0, "solid_grid_cells": 100})
+    params = BBOX.model_copy(update={"print_size_mm": 200.0, "base_thickness_mm": 1.0, "solid_grid_cells": 100})
     result = make_printable(sine_sheet(), "solid", params, print_size_mm=80.0, base_thickness_mm=5.0)
     assert max(result.report["bbox_mm"][:2]) == pytest.approx(80.0, rel=0.005)
     assert result.report["base_thickness_mm"] == 5.0
@@ -53,7 +56,7 @@ def test_solid_keyword_overrides_beat_params():
 
 def test_transform_maps_the_source_surface_onto_the_print_top():
     sheet = sine_sheet()
-    result = make_printable(sheet, "solid", PARAMS)
+    result = make_printable(sheet, "solid", BBOX)
     mapped = sheet.vertices @ result.transform[:3, :3].T + result.transform[:3, 3]
     # The camera frame is left-handed, the print frame right-handed: a reflection.
     assert np.linalg.det(result.transform[:3, :3]) < 0
@@ -69,7 +72,7 @@ def test_transform_maps_the_source_surface_onto_the_print_top():
 
 
 def test_observed_flags_follow_the_source_and_structure_is_not_observed():
-    result = make_printable(sine_sheet(observed_right=True), "solid", PARAMS)
+    result = make_printable(sine_sheet(observed_right=True), "solid", BBOX)
     n_top = int(np.prod(result.report["grid_shape"]))
     top, flags = result.mesh.vertices[:n_top], result.mesh.observed[:n_top]
     assert flags[top[:, 0] > 61.0].all()
@@ -85,7 +88,7 @@ def test_wedge_footprint_is_filled_smoothly_and_marked_inferred():
     keep = inside[sheet.faces].all(axis=1)
     wedge = Mesh(sheet.vertices, sheet.faces[keep], sheet.observed)
     # The true up: a plane fit to the partial sine would tilt and mix slope into the relief.
-    result = make_printable(wedge, "solid", PARAMS, up=WORLD_UP_IN_CAMERA)
+    result = make_printable(wedge, "solid", BBOX, up=WORLD_UP_IN_CAMERA)
     assert_printable(result.report)
     assert 0.2 < result.report["filled_fraction"] < 0.5
     n_top = int(np.prod(result.report["grid_shape"]))
@@ -99,8 +102,8 @@ def test_wedge_footprint_is_filled_smoothly_and_marked_inferred():
 
 
 def test_solid_route_is_deterministic():
-    a = make_printable(fragments(), "solid", PARAMS)
-    b = make_printable(fragments(), "solid", PARAMS)
+    a = make_printable(fragments(), "solid", BBOX)
+    b = make_printable(fragments(), "solid", BBOX)
     assert np.array_equal(a.mesh.vertices, b.mesh.vertices)
     assert np.array_equal(a.mesh.faces, b.mesh.faces)
 

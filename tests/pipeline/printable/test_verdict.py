@@ -5,7 +5,7 @@ from __future__ import annotations
 import pytest
 
 from services.worker.pipeline import printable
-from services.worker.pipeline.printable import make_printable, solid
+from services.worker.pipeline.printable import make_printable, masked, solid
 from shared.errors import NotPrintableError
 from tests.pipeline.printable.helpers import PARAMS, sine_sheet
 
@@ -17,6 +17,8 @@ def test_a_broken_result_raises_not_printable(monkeypatch):
         return {**real(vertices, faces[:-1]), "faces": len(faces)}
 
     monkeypatch.setattr(solid, "check_printable", leaky)
-    with pytest.raises(NotPrintableError, match="not printable") as err:
-        make_printable(sine_sheet(nx=31, ny=25), "solid", PARAMS)
-    assert err.value.fields["route"] == "solid"
+    monkeypatch.setattr(masked, "check_printable", leaky)
+    for footprint in ("bbox", "measured"):
+        with pytest.raises(NotPrintableError, match="not printable") as err:
+            make_printable(sine_sheet(nx=31, ny=25), "solid", PARAMS, footprint=footprint)
+        assert err.value.fields["route"] == "solid"

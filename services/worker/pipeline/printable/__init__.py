@@ -17,24 +17,28 @@ Both routes end in :func:`check_printable` (two faces per edge *and* manifold3d)
 :class:`~shared.errors.NotPrintableError` rather than return a broken print.
 
 This package owns :func:`make_printable`, the stage's entry point (option checks, route
-choice).  Modules: ``frame`` (the ground frame), ``solid`` and ``voxel`` (the two routes),
-``verdict`` (the result type and the watertight/volume requirement).
+choice), and :func:`print_dem`, the same for a fused or uploaded DEM.  Modules: ``frame`` (the
+ground frame), ``solid`` and ``voxel`` (the two routes), ``footprint`` (which cells the print
+covers), ``masked`` (a grid printed over its footprint, walls along the outline), ``dem`` (a DEM
+to such a grid), ``verdict`` (the result type and the watertight/volume requirement).
 """
 
 from __future__ import annotations
 
 import numpy as np
 
+from services.worker.pipeline.geometry.dem import Dem
 from services.worker.pipeline.geometry.transform import apply_transform
 from services.worker.pipeline.geometry.verdict import check_printable
 from services.worker.pipeline.params import PrintParams
+from services.worker.pipeline.printable.dem import dem_route
 from services.worker.pipeline.printable.frame import Surface, ground_frame
 from services.worker.pipeline.printable.solid import heightfield_solid, solid_route
 from services.worker.pipeline.printable.verdict import PrintableResult, require_printable
 from services.worker.pipeline.printable.voxel import voxel_route, voxelize_surface
 from services.worker.pipeline.types import FloatArray, IntArray, Mesh
 from shared.errors import DegenerateGeometryError, InputError
-from shared.schemas import PrintMode
+from shared.schemas import Footprint, PrintMode, Region
 
 __all__ = [
     "PrintableResult",
@@ -43,6 +47,7 @@ __all__ = [
     "ground_frame",
     "heightfield_solid",
     "make_printable",
+    "print_dem",
     "voxelize_surface",
 ]
 
@@ -57,6 +62,8 @@ def make_printable(
     base_thickness_mm: float | None = None,
     vertical_exaggeration: float | None = None,
     voxel_resolution: int | None = None,
+    footprint: Footprint | str | None = None,
+    region: Region | None = None,
 ) -> PrintableResult:
     """Build a watertight, positive-volume print from a completion mesh.
 
@@ -81,6 +88,12 @@ def make_printable(
         Factor applied to heights.
     voxel_resolution : int, optional
         Voxel route: cells along the longest bbox side.
+    footprint : Footprint, optional
+        Solid route: which ground the print covers (``params.footprint`` when omitted); the
+        voxel route always keeps the whole surface.
+    region : Region, optional
+        ``region`` footprint: bounds in ground-frame metres (x right, y forward from the rover,
+        origin at the ground's robust centroid).
 
     Returns
     -------
@@ -111,13 +124,84 @@ def make_printable(
     resolution = params.voxel_resolution if voxel_resolution is None else int(voxel_resolution)
     if resolution < 8:
         raise InputError(f"voxel_resolution must be at least 8, got {resolution}", voxel_resolution=resolution)
+    shape = _footprint(params.footprint if footprint is None else footprint, region)
     vertices, faces = _checked_surface(mesh)
     surface = Surface(vertices, faces, mesh.observed, ground_frame(vertices, faces, params, up=up))
     if mode is PrintMode.solid:
-        result = solid_route(surface, params, size, base, exaggeration)
+        result = solid_route(surface, params, size, base, exaggeration, footprint=shape, region=_bounds(region))
     else:
         result = voxel_route(surface, params, size, exaggeration, resolution)
     return require_printable(result, mode)
+
+
+def print_dem(
+    dem: Dem,
+    params: PrintParams,
+    *,
+    footprint: Footprint | str | None = None,
+    region: Region | None = None,
+    print_size_mm: float | None = None,
+    base_thickness_mm: float | None = None,
+    vertical_exaggeration: float | None = None,
+) -> PrintableResult:
+    """Build a watertight print of a DEM (fused from many pairs, or an uploaded GeoTIFF).
+
+    Parameters
+    ----------
+    dem : Dem
+        Heights in metres on (e, n) cells, NaN outside the data, with sigma and measured flags.
+    params : PrintParams
+        Knobs; the keyword overrides below (a user's job options) take precedence.
+    footprint : Footprint, optional
+        Which cells the print covers (``params.footprint`` when omitted).
+    region : Region, optional
+        ``region`` footprint: (e, n) bounds in metres, in the DEM's frame.
+    print_size_mm, base_thickness_mm, vertical_exaggeration : float, optional
+        As :func:`make_printable`.
+
+    Returns
+    -------
+    PrintableResult
+        See :func:`~services.worker.pipeline.printable.dem.dem_route`; ``transform`` maps DEM
+        (e, n, u) metres to print millimetres, ``mesh.sigma`` is the top's sigma in print mm.
+
+    Raises
+    ------
+    InputError
+        A non-positive size, thickness or exaggeration, or a region without footprint=region.
+    RegionOutsideDataError
+        The region does not overlap the DEM or holds no measured cell.
+    DegenerateGeometryError
+        The DEM holds too little data for a height grid.
+    NotPrintableError
+        The built solid failed the watertight / volume check.
+    """
+    if not isinstance(dem, Dem):
+        raise InputError(f"print_dem needs a Dem, got {type(dem).__name__}")
+    shape = _footprint(params.footprint if footprint is None else footprint, region)
+    size = _positive("print_size_mm", params.print_size_mm if print_size_mm is None else print_size_mm)
+    base = _positive("base_thickness_mm", params.base_thickness_mm if base_thickness_mm is None else base_thickness_mm)
+    exaggeration = _positive(
+        "vertical_exaggeration",
+        params.vertical_exaggeration if vertical_exaggeration is None else vertical_exaggeration,
+    )
+    return dem_route(dem, params, shape, region, size, base, exaggeration)
+
+
+def _footprint(value: Footprint | str, region: Region | None) -> Footprint:
+    try:
+        footprint = Footprint(value)
+    except ValueError:
+        raise InputError(
+            f"unknown footprint {value!r}; expected one of {[f.value for f in Footprint]}", footprint=str(value)
+        ) from None
+    if (footprint is Footprint.region) != (region is not None):
+        raise InputError("a region is given with footprint=region, and only then", footprint=footprint.value)
+    return footprint
+
+
+def _bounds(region: Region | None) -> tuple[float, float, float, float] | None:
+    return None if region is None else (region.e_min, region.e_max, region.n_min, region.n_max)
 
 
 def _positive(name: str, value: float) -> float:

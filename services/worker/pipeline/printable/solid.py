@@ -1,15 +1,15 @@
-"""The ``solid`` printable route: a height grid over the ground plane, four walls and a flat base.
+"""The ``solid`` printable route: a height grid over the ground plane, walls and a flat base.
 
 Owns the route (:func:`solid_route`): rasterise the surface's top onto a regular grid, trim
-footprint edges that are mostly empty, fill the holes with a harmonic membrane, and close the
-grid into one manifold by index arithmetic (:func:`heightfield_solid`).
+footprint edges that are mostly empty, then either close the whole tile with four walls
+(footprint ``bbox``, :func:`heightfield_solid`) or print the footprint's cells only, walls along
+its outline (:func:`~services.worker.pipeline.printable.masked.grid_print`); holes are filled with
+a harmonic membrane and flagged inferred.  Both solids are manifolds by index arithmetic.
 """
 
 from __future__ import annotations
 
 import numpy as np
-from scipy import sparse
-from scipy.sparse.linalg import spsolve
 
 from services.worker.pipeline.checks import check_shape
 from services.worker.pipeline.geometry.heightfield import heightfield_layout
@@ -17,16 +17,31 @@ from services.worker.pipeline.geometry.raster import rasterize_coverage, rasteri
 from services.worker.pipeline.geometry.transform import affine, apply_transform
 from services.worker.pipeline.geometry.verdict import check_printable
 from services.worker.pipeline.params import PrintParams
+from services.worker.pipeline.printable.footprint import footprint_cells
 from services.worker.pipeline.printable.frame import Surface
+from services.worker.pipeline.printable.masked import GroundGrid, grid_print, harmonic_fill
 from services.worker.pipeline.printable.verdict import PrintableResult
-from services.worker.pipeline.types import BoolArray, FloatArray, IntArray, Mesh
-from shared.errors import DegenerateGeometryError
+from services.worker.pipeline.types import FloatArray, IntArray, Mesh
+from shared.errors import DegenerateGeometryError, RegionOutsideDataError
+from shared.schemas import Footprint
 
 __all__ = ["heightfield_solid", "solid_route"]
 
 
+#: Re-rasterise over the footprint when it spans less than this share of the first grid's
+#: longest side, so the print keeps ``solid_grid_cells`` cells along its own longest side.
+_REGRID_BELOW = 0.9
+
+
 def solid_route(
-    surface: Surface, params: PrintParams, size: float, base: float, exaggeration: float
+    surface: Surface,
+    params: PrintParams,
+    size: float,
+    base: float,
+    exaggeration: float,
+    *,
+    footprint: Footprint = Footprint.bbox,
+    region: tuple[float, float, float, float] | None = None,
 ) -> PrintableResult:
     """Build the height-grid solid of a surface.
 
@@ -41,6 +56,12 @@ def solid_route(
         Base thickness below the lowest surface point, mm.
     exaggeration : float
         Factor applied to heights.
+    footprint : Footprint
+        ``bbox``: the whole (trimmed) tile; otherwise the cells :func:`footprint_cells` keeps,
+        measured = covered by an observed part of the surface.
+    region : (x_min, x_max, y_min, y_max), optional
+        ``region`` footprint: bounds in ground-frame metres (x right, y forward, origin at the
+        ground's robust centroid).
 
     Returns
     -------
@@ -48,6 +69,8 @@ def solid_route(
         Top nodes first (row-major over ``grid_shape``), then walls and base; the report adds
         ``grid_shape``, ``cell_mm``, ``filled_fraction`` and ``footprint_m`` to the verdict.
     """
+    if footprint is not Footprint.bbox:
+        return _footprint_route(surface, params, size, base, exaggeration, footprint, region)
     vertices, faces, observed, frame = surface.vertices, surface.faces, surface.observed, surface.frame
     ground = apply_transform(frame, vertices)
     lo, hi = ground[:, :2].min(axis=0), ground[:, :2].max(axis=0)
@@ -61,7 +84,7 @@ def solid_route(
         )
     heights, under, weights = rasterize_top(ground, faces, lo, cell, shape)
     covered = under >= 0
-    filled = _harmonic_fill(heights, covered)
+    filled = harmonic_fill(heights, covered)
     scale = size / (cell * (max(shape) - 1))
     h_min = float(filled.min())
     top_mm = (filled - h_min) * scale * exaggeration + base
@@ -89,6 +112,60 @@ def solid_route(
         footprint_m=extent.tolist(),
     )
     return PrintableResult(out, report, transform)
+
+
+def _footprint_route(
+    surface: Surface,
+    params: PrintParams,
+    size: float,
+    base: float,
+    exaggeration: float,
+    footprint: Footprint,
+    region: tuple[float, float, float, float] | None,
+) -> PrintableResult:
+    """Print the footprint's cells of the rasterised top, re-gridded finely over the footprint."""
+    ground = apply_transform(surface.frame, surface.vertices)
+    lo, hi = ground[:, :2].min(axis=0), ground[:, :2].max(axis=0)
+    if footprint is Footprint.region and region is not None:
+        lo = np.maximum(lo, [region[0], region[2]])
+        hi = np.minimum(hi, [region[1], region[3]])
+        if (hi <= lo).any():
+            raise RegionOutsideDataError(
+                "the requested region lies outside the reconstructed terrain",
+                region=list(region), terrain_m=[*ground[:, :2].min(axis=0), *ground[:, :2].max(axis=0)],
+            )  # fmt: skip
+    else:
+        lo, hi = _trim_footprint(ground, surface.faces, lo, hi, params)
+    grid = _ground_grid(ground, surface, lo, hi, params)
+    if footprint is not Footprint.region:
+        cells, _ = footprint_cells(grid.measured, np.isfinite(grid.heights), footprint, params)
+        rows, cols = np.nonzero(cells)
+        span = np.array([cols.max() + 1 - cols.min(), rows.max() + 1 - rows.min()]) * grid.cell
+        if span.max() < _REGRID_BELOW * float((hi - lo).max()):
+            new_lo = lo + grid.cell * np.array([cols.min(), rows.min()])
+            grid = _ground_grid(ground, surface, new_lo, new_lo + span, params)
+    result = grid_print(grid, footprint, params, size, base, exaggeration, region=region)
+    return PrintableResult(result.mesh, result.report, result.transform @ surface.frame)
+
+
+def _ground_grid(
+    ground: FloatArray, surface: Surface, lo: FloatArray, hi: FloatArray, params: PrintParams
+) -> GroundGrid:
+    """Rasterise the surface's top over [lo, hi] with ``solid_grid_cells`` cells along the longest side."""
+    extent = hi - lo
+    cell = float(extent.max()) / params.solid_grid_cells
+    shape = (int(round(extent[1] / cell)) + 1, int(round(extent[0] / cell)) + 1)  # (ny, nx)
+    if min(shape) < 2:
+        raise DegenerateGeometryError(
+            "terrain footprint is too narrow for a height grid", extent_m=extent.tolist(), grid=shape
+        )
+    heights, under, weights = rasterize_top(ground, surface.faces, lo, cell, shape)
+    covered = under >= 0
+    # A covered node is measured when the nearest corner of the triangle above it was observed.
+    measured = np.zeros(shape, dtype=bool)
+    corner = np.argmax(weights[covered], axis=1)
+    measured[covered] = surface.observed[surface.faces[under[covered], corner]]
+    return GroundGrid(heights, measured, None, np.asarray(lo, dtype=np.float64), cell)
 
 
 def _trim_footprint(
@@ -129,49 +206,6 @@ def _trim_footprint(
     new_lo = lo + cell * np.array([c0, r0])
     new_hi = lo + cell * np.array([c1 - 1, r1 - 1])
     return new_lo, np.minimum(new_hi, hi)
-
-
-def _harmonic_fill(heights: FloatArray, known: BoolArray) -> FloatArray:
-    """Fill unknown nodes with the discrete harmonic (membrane) interpolant of the known ones.
-
-    Solves the 4-neighbour Laplace equation on the unknown nodes with the known nodes held fixed
-    (natural boundary at the grid border): smooth, no overshoot beyond the known range.
-    """
-    out = heights.copy()
-    unknown = ~known
-    n_unknown = int(unknown.sum())
-    if n_unknown == 0:
-        return out
-    ny, nx = heights.shape
-    index = np.full(heights.shape, -1, dtype=np.int64)
-    index[unknown] = np.arange(n_unknown)
-    rows, cols = [], []
-    degree = np.zeros(heights.shape)
-    rhs = np.zeros(heights.shape)
-    values = np.where(known, heights, 0.0)
-    for di, dj in ((1, 0), (-1, 0), (0, 1), (0, -1)):
-        # Pairs (p, q) of grid neighbours with p unknown: p gains degree, q joins the row or rhs.
-        p_sl = (slice(max(-di, 0), ny - max(di, 0)), slice(max(-dj, 0), nx - max(dj, 0)))
-        q_sl = (slice(max(di, 0), ny - max(-di, 0)), slice(max(dj, 0), nx - max(-dj, 0)))
-        p_unknown = unknown[p_sl]
-        degree[p_sl] += p_unknown
-        q_idx = index[q_sl]
-        link = p_unknown & (q_idx >= 0)
-        rows.append(index[p_sl][link])
-        cols.append(q_idx[link])
-        rhs[p_sl] += np.where(p_unknown & known[q_sl], values[q_sl], 0.0)
-    r = np.concatenate(rows)
-    c = np.concatenate(cols)
-    diag = degree[unknown]
-    matrix = sparse.csr_matrix(
-        (
-            np.concatenate([diag, -np.ones(r.size)]),
-            (np.concatenate([np.arange(n_unknown), r]), np.concatenate([np.arange(n_unknown), c])),
-        ),
-        shape=(n_unknown, n_unknown),
-    )
-    out[unknown] = spsolve(matrix.tocsc(), rhs[unknown])
-    return out
 
 
 def heightfield_solid(heights: FloatArray, cell: float) -> tuple[FloatArray, IntArray]:

@@ -1,0 +1,276 @@
+"""Which cells of a height grid the print covers: the ``footprint`` option's masks.
+
+Owns :func:`footprint_cells`: from the grid's measured nodes (and the nodes that hold any height)
+to the set of grid cells the solid is built over, for each :class:`~shared.schemas.Footprint`
+mode.  Every mask it returns is one 4-connected piece without holes (holes inside it are kept
+as inferred terrain: a print with holes through it would not be terrain) and without cells
+that touch only at a corner, so :func:`~services.worker.pipeline.geometry.heightfield.masked_layout`
+closes it into a manifold.
+
+Grid conventions as the solid route's: node (i, j) at ``origin + (j, i) * cell``; cell (i, j)
+spans nodes (i, j)..(i + 1, j + 1).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from scipy import ndimage
+
+from services.worker.pipeline.geometry.heightfield import pinch_points
+from services.worker.pipeline.params import PrintParams
+from services.worker.pipeline.types import BoolArray
+from shared.errors import DegenerateGeometryError, RegionOutsideDataError
+from shared.schemas import Footprint
+
+__all__ = ["NodeBox", "footprint_cells", "region_box"]
+
+
+@dataclass(frozen=True)
+class NodeBox:
+    """An axis-aligned box of grid nodes, rows ``r0..r1`` and columns ``c0..c1`` inclusive."""
+
+    r0: int
+    r1: int
+    c0: int
+    c1: int
+
+
+def region_box(bounds: tuple[float, float, float, float], origin: np.ndarray, cell: float,
+               shape: tuple[int, int]) -> NodeBox | None:  # fmt: skip
+    """Nodes of a grid inside ``(x_min, x_max, y_min, y_max)`` (metres), clipped to the grid.
+
+    Returns None when the bounds and the grid share fewer than 2 × 2 nodes.
+    """
+    x_min, x_max, y_min, y_max = bounds
+    c0 = max(int(np.ceil((x_min - origin[0]) / cell - 1e-9)), 0)
+    c1 = min(int(np.floor((x_max - origin[0]) / cell + 1e-9)), shape[1] - 1)
+    r0 = max(int(np.ceil((y_min - origin[1]) / cell - 1e-9)), 0)
+    r1 = min(int(np.floor((y_max - origin[1]) / cell + 1e-9)), shape[0] - 1)
+    if r1 - r0 < 1 or c1 - c0 < 1:
+        return None
+    return NodeBox(r0, r1, c0, c1)
+
+
+def footprint_cells(
+    measured: BoolArray,
+    data: BoolArray,
+    mode: Footprint,
+    params: PrintParams,
+    *,
+    region: NodeBox | None = None,
+) -> tuple[BoolArray, dict[str, Any]]:
+    """Return the cells the print covers.
+
+    Parameters
+    ----------
+    measured : (ny, nx) bool
+        Nodes whose height was measured (well enough to print as measurement).
+    data : (ny, nx) bool
+        Nodes that hold any height (measured or inferred); ``bbox`` covers their bounding box.
+    mode : Footprint
+    params : PrintParams
+        ``footprint_smooth_cells`` (outline smoothing radius) and ``footprint_min_measured``
+        (the measured fraction ``rectangle`` and ``disc`` must reach).
+    region : NodeBox, optional
+        ``region`` mode: the requested nodes, already clipped to the grid (None: outside it).
+
+    Returns
+    -------
+    cells : (ny - 1, nx - 1) bool
+        One 4-connected piece, no holes, no corner-only contacts.
+    info : dict
+        ``footprint`` (the mode), ``cells`` (how many), ``measured_node_fraction`` of the
+        covered nodes.
+
+    Raises
+    ------
+    RegionOutsideDataError
+        ``region`` mode and the region holds no measured node.
+    DegenerateGeometryError
+        Nothing measured to follow (``measured``, ``rectangle``, ``disc``).
+    """
+    ny, nx = measured.shape
+    if mode is Footprint.region:
+        if region is None or not measured[region.r0 : region.r1 + 1, region.c0 : region.c1 + 1].any():
+            raise RegionOutsideDataError(
+                "the requested region holds no measured terrain (it lies outside the data)", grid=[ny, nx]
+            )
+        nodes = _box_nodes(region, measured.shape)
+    elif mode is Footprint.bbox:
+        rows, cols = np.nonzero(data)
+        if rows.size == 0:
+            raise DegenerateGeometryError("the height grid holds no data", grid=[ny, nx])
+        nodes = _box_nodes(NodeBox(rows.min(), rows.max(), cols.min(), cols.max()), measured.shape)
+    else:
+        if measured.sum() < 4:
+            raise DegenerateGeometryError("too little measured terrain to follow", measured_nodes=int(measured.sum()))
+        if mode is Footprint.measured:
+            nodes = _measured_nodes(measured, params.footprint_smooth_cells)
+        elif mode is Footprint.rectangle:
+            nodes = _box_nodes(_best_rectangle(measured, params.footprint_min_measured), measured.shape)
+        else:
+            nodes = _best_disc(measured, params.footprint_min_measured)
+    cells = _clean_cells(nodes[:-1, :-1] & nodes[:-1, 1:] & nodes[1:, :-1] & nodes[1:, 1:])
+    if not cells.any():
+        raise DegenerateGeometryError("the footprint covers no grid cell", footprint=mode.value, grid=[ny, nx])
+    covered = cell_nodes(cells)
+    info = {
+        "footprint": mode.value,
+        "cells": int(cells.sum()),
+        "measured_node_fraction": float(measured[covered].mean()),
+    }
+    return cells, info
+
+
+def cell_nodes(cells: BoolArray) -> BoolArray:
+    """(ny, nx) bool: the nodes some kept cell of a (ny - 1, nx - 1) mask touches."""
+    ny, nx = cells.shape[0] + 1, cells.shape[1] + 1
+    used = np.zeros((ny, nx), dtype=bool)
+    for di in (0, 1):
+        for dj in (0, 1):
+            used[di : ny - 1 + di, dj : nx - 1 + dj] |= cells
+    return used
+
+
+def _box_nodes(box: NodeBox, shape: tuple[int, int]) -> BoolArray:
+    nodes = np.zeros(shape, dtype=bool)
+    nodes[box.r0 : box.r1 + 1, box.c0 : box.c1 + 1] = True
+    return nodes
+
+
+def _disc(radius: int) -> BoolArray:
+    r = np.arange(-radius, radius + 1)
+    return np.asarray(r[:, None] ** 2 + r[None, :] ** 2 <= radius * radius + radius, dtype=bool)
+
+
+def _measured_nodes(measured: BoolArray, radius: int) -> BoolArray:
+    """Well-measured nodes: gaps and notches closed, then strays and spurs opened away; largest piece, holes filled.
+
+    Closing first bridges the small gaps stereo leaves between measured patches, so a scattered
+    measurement stays one piece; the opening after it removes what is thinner than the disc.
+    """
+    nodes = measured
+    if radius > 0:
+        disc = _disc(radius)
+        # Pad so the closing does not eat the grid's border (outside counts as not measured).
+        padded = np.pad(nodes, radius + 1)
+        padded = ndimage.binary_opening(ndimage.binary_closing(padded, disc), disc)
+        nodes = padded[radius + 1 : -radius - 1, radius + 1 : -radius - 1]
+        if not nodes.any():  # a sliver thinner than the smoothing: follow it unsmoothed
+            nodes = measured
+    return _largest_piece(nodes)
+
+
+def _largest_piece(mask: BoolArray) -> BoolArray:
+    labels, n = ndimage.label(mask)
+    if n == 0:
+        return np.asarray(mask, dtype=bool)
+    sizes = np.bincount(labels.ravel())
+    sizes[0] = 0
+    return np.asarray(ndimage.binary_fill_holes(labels == int(np.argmax(sizes))), dtype=bool)
+
+
+def _clean_cells(cells: BoolArray) -> BoolArray:
+    """Largest 4-connected piece, holes filled, corner-only contacts bridged (repeat until stable).
+
+    A pinch (two kept cells meeting at a corner, the other two dropped) is bridged by keeping one
+    dropped cell, the north one of the pair; bridging can close a hole, so the loop repeats.
+    """
+    cells = _largest_piece(cells)
+    while True:
+        pinch = pinch_points(cells)
+        if not pinch.any():
+            return cells
+        pi, pj = np.nonzero(pinch)
+        # Node (pi + 1, pj + 1): its north-west cell (pi + 1, pj) or north-east (pi + 1, pj + 1) is the dropped one.
+        west = ~cells[pi + 1, pj]
+        cells = cells.copy()
+        cells[pi[west] + 1, pj[west]] = True
+        cells[pi[~west] + 1, pj[~west] + 1] = True
+        cells = np.asarray(ndimage.binary_fill_holes(cells), dtype=bool)
+
+
+def _best_rectangle(measured: BoolArray, min_fraction: float) -> NodeBox:
+    """Largest node box whose measured fraction is ≥ ``min_fraction``.
+
+    Searched exhaustively on blocks of nodes (at most ``_BLOCKS`` a side, exact measured sums
+    from a summed-area table), then each side is pushed out node by node while the box stays
+    ≥ ``min_fraction`` measured.
+    """
+    ny, nx = measured.shape
+    table = np.zeros((ny + 1, nx + 1))
+    table[1:, 1:] = np.cumsum(np.cumsum(measured, axis=0), axis=1)
+
+    def fraction(r0: int, r1: int, c0: int, c1: int) -> float:
+        total = table[r1 + 1, c1 + 1] - table[r0, c1 + 1] - table[r1 + 1, c0] + table[r0, c0]
+        return float(total) / ((r1 - r0 + 1) * (c1 - c0 + 1))
+
+    step = max(1, int(np.ceil(max(ny, nx) / _BLOCKS)))
+    edges_r = np.unique(np.append(np.arange(0, ny, step), ny))  # block row starts, then ny
+    edges_c = np.unique(np.append(np.arange(0, nx, step), nx))
+    best, best_area = None, 0
+    sr = edges_r[:, None]
+    sc = edges_c[None, :]
+    block_sum = table[sr, sc]  # (BR + 1, BC + 1) sums over nodes [0, edge)
+    for a in range(edges_r.size - 1):
+        # Boxes with rows [edges_r[a], edges_r[b]) for every b > a and columns [edges_c[c], edges_c[d]).
+        rows = block_sum[a + 1 :] - block_sum[a]  # (B, BC + 1): sums of rows a..b-1 up to each column edge
+        sums = rows[:, None, :] - rows[:, :, None]  # (B, c, d)
+        height = (edges_r[a + 1 :] - edges_r[a])[:, None, None]
+        width = (edges_c[None, :] - edges_c[:, None])[None]
+        area = height * width
+        ok = (width > 0) & (sums >= min_fraction * area - 1e-9) & (area > best_area)
+        if ok.any():
+            k = np.argmax(np.where(ok, area, -1))
+            b, c, d = np.unravel_index(k, ok.shape)
+            best_area = int(area[b, c, d])
+            best = [int(edges_r[a]), int(edges_r[a + 1 + b]) - 1, int(edges_c[c]), int(edges_c[d]) - 1]
+    if best is None:
+        # No block box is measured enough: start from the most measured single node.
+        i, j = np.unravel_index(int(np.argmax(measured)), measured.shape)
+        best = [int(i), int(i), int(j), int(j)]
+    grown = True
+    while grown:
+        grown = False
+        for side, delta in ((0, -1), (1, 1), (2, -1), (3, 1)):
+            trial = list(best)
+            trial[side] += delta
+            r0, r1, c0, c1 = trial
+            if 0 <= r0 and r1 < ny and 0 <= c0 and c1 < nx and fraction(r0, r1, c0, c1) >= min_fraction:
+                best, grown = trial, True
+    r0, r1, c0, c1 = best
+    if r1 == r0 or c1 == c0:
+        raise DegenerateGeometryError("no rectangle of two cells a side is measured enough", fraction=min_fraction)
+    return NodeBox(r0, r1, c0, c1)
+
+
+#: Blocks a side in the exhaustive rectangle search: ~50⁴/4 candidate boxes, ~0.1 s.
+_BLOCKS = 48
+
+
+def _best_disc(measured: BoolArray, min_fraction: float) -> BoolArray:
+    """Nodes of the largest disc about the measured centroid that is ≥ ``min_fraction`` measured.
+
+    The disc's area counts the whole disc, also where it runs off the grid (no data there), so
+    the fraction is ``measured nodes inside / max(grid nodes inside, π r²)``.
+    """
+    ny, nx = measured.shape
+    mi, mj = np.nonzero(measured)
+    ci, cj = float(mi.mean()), float(mj.mean())
+    ii, jj = np.mgrid[0:ny, 0:nx]
+    dist = np.hypot(ii - ci, jj - cj).ravel()
+    order = np.argsort(dist, kind="stable")
+    d = dist[order]
+    inside_measured = np.cumsum(measured.ravel()[order])
+    inside = np.arange(1, d.size + 1)
+    frac = inside_measured / np.maximum(inside, np.pi * d**2)
+    # Radii at which the last node of a ring has been counted (ties share one radius).
+    last_of_ring = np.append(d[1:] > d[:-1], True)
+    ok = np.flatnonzero(last_of_ring & (frac >= min_fraction) & (d >= 1.0))
+    if ok.size == 0:
+        raise DegenerateGeometryError("no disc about the measured centroid is measured enough", fraction=min_fraction)
+    radius = float(d[ok[-1]])
+    return np.asarray(dist.reshape(ny, nx) <= radius, dtype=bool)

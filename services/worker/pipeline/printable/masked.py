@@ -1,0 +1,217 @@
+"""A height grid printed over its footprint: the solid both the solid route and DEM prints end in.
+
+Owns :func:`grid_print` (footprint → crop → harmonic fill → millimetres → masked solid, with the
+observed flag and the height uncertainty carried to the top vertices), :func:`masked_solid`
+(the vertex positions of :func:`~services.worker.pipeline.geometry.heightfield.masked_layout`)
+and :func:`harmonic_fill`, the membrane that fills unknown nodes under the footprint.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy import sparse
+from scipy.sparse.linalg import spsolve
+
+from services.worker.pipeline.checks import check_shape
+from services.worker.pipeline.geometry.heightfield import MaskedLayout, masked_layout
+from services.worker.pipeline.geometry.transform import affine
+from services.worker.pipeline.geometry.verdict import check_printable
+from services.worker.pipeline.params import PrintParams
+from services.worker.pipeline.printable.footprint import footprint_cells, region_box
+from services.worker.pipeline.printable.verdict import PrintableResult
+from services.worker.pipeline.types import BoolArray, FloatArray, IntArray, Mesh
+from shared.errors import DegenerateGeometryError
+from shared.schemas import Footprint
+
+__all__ = ["GroundGrid", "grid_print", "harmonic_fill", "masked_solid"]
+
+
+@dataclass(frozen=True)
+class GroundGrid:
+    """Heights on a regular grid of the ground plane, and what is known about them.
+
+    Attributes
+    ----------
+    heights : (ny, nx) float64
+        Height (up) in metres; NaN where nothing is known.
+    measured : (ny, nx) bool
+        Measured nodes (the rest is inferred or empty).
+    sigma : (ny, nx) float64 or None
+        One-sigma height uncertainty, metres (NaN: no estimate).
+    origin : (2,) float64
+        Ground (x, y) of node (0, 0), metres.
+    cell : float
+        Node spacing, metres.
+    """
+
+    heights: FloatArray
+    measured: BoolArray
+    sigma: FloatArray | None
+    origin: FloatArray
+    cell: float
+
+
+def grid_print(
+    grid: GroundGrid,
+    mode: Footprint,
+    params: PrintParams,
+    size: float,
+    base: float,
+    exaggeration: float,
+    *,
+    region: tuple[float, float, float, float] | None = None,
+) -> PrintableResult:
+    """Print a ground grid over its footprint: top, walls along the outline, flat base.
+
+    Parameters
+    ----------
+    grid : GroundGrid
+    mode : Footprint
+    params : PrintParams
+    size : float
+        Longest horizontal side of the footprint's bounding box in the print, mm.
+    base : float
+        Base thickness under the lowest top node, mm.
+    exaggeration : float
+        Factor applied to heights.
+    region : (x_min, x_max, y_min, y_max), optional
+        ``region`` mode: the bounds, metres in the grid's frame.
+
+    Returns
+    -------
+    PrintableResult
+        Top vertices first (``report["top_vertices"]`` of them), then the outline's bottom
+        vertices; ``mesh.sigma`` holds the top's height uncertainty in print millimetres (NaN on
+        walls and base).  ``transform`` maps ground metres to print millimetres.
+    """
+    heights = np.asarray(grid.heights, dtype=np.float64)
+    data = np.isfinite(heights)
+    measured = np.asarray(grid.measured, dtype=bool) & data
+    box = None
+    if mode is Footprint.region and region is not None:
+        box = region_box(region, grid.origin, grid.cell, heights.shape)
+    cells, info = footprint_cells(measured, data, mode, params, region=box)
+    rows, cols = np.nonzero(cells)
+    r0, r1, c0, c1 = int(rows.min()), int(rows.max()) + 1, int(cols.min()), int(cols.max()) + 1  # node bounds
+    sub = np.s_[r0 : r1 + 1, c0 : c1 + 1]
+    cells = cells[r0:r1, c0:c1]
+    known = data[sub]
+    filled = harmonic_fill(np.where(known, heights[sub], 0.0), known)
+    layout = masked_layout(cells)
+    top_h = filled.ravel()[layout.top_nodes]
+    extent = np.array([(c1 - c0) * grid.cell, (r1 - r0) * grid.cell])
+    scale = size / float(extent.max())
+    h_min = float(top_h.min())
+    z_scale = scale * exaggeration
+    vertices = masked_solid((filled - h_min) * z_scale + base, layout, grid.cell * scale)
+    n_top = layout.top_nodes.size
+    observed = np.zeros(vertices.shape[0], dtype=bool)
+    observed[:n_top] = measured[sub].ravel()[layout.top_nodes]
+    sigma_mm = np.full(vertices.shape[0], np.nan)
+    if grid.sigma is not None:
+        sigma_mm[:n_top] = np.asarray(grid.sigma, dtype=np.float64)[sub].ravel()[layout.top_nodes] * z_scale
+    mesh = Mesh(vertices, layout.faces, observed, meta={"units": "mm", "route": "solid"}, sigma=sigma_mm)
+    lo = grid.origin + grid.cell * np.array([c0, r0])
+    transform = affine(np.diag([scale, scale, z_scale]), np.array([-lo[0] * scale, -lo[1] * scale, 0.0]))
+    transform[2, 3] = base - h_min * z_scale
+    report = check_printable(vertices, layout.faces)
+    report.update(
+        route="solid",
+        grid_shape=[r1 - r0 + 1, c1 - c0 + 1],
+        cell_mm=grid.cell * scale,
+        filled_fraction=float(1.0 - known.ravel()[layout.top_nodes].mean()),
+        base_thickness_mm=base,
+        vertical_exaggeration=exaggeration,
+        footprint_m=extent.tolist(),
+        top_vertices=int(n_top),
+        **info,
+    )
+    return PrintableResult(mesh, report, transform)
+
+
+def masked_solid(top_mm: FloatArray, layout: MaskedLayout, cell_mm: float) -> FloatArray:
+    """Vertex positions of a masked height-grid solid.
+
+    Parameters
+    ----------
+    top_mm : (ny, nx) float64
+        Top heights of every node, mm, > 0 at the nodes ``layout`` uses.
+    layout : MaskedLayout
+        From :func:`masked_layout` of the grid's (ny − 1, nx − 1) cells.
+    cell_mm : float
+        Node spacing, mm; node (i, j) at ``(j * cell_mm, i * cell_mm)``.
+
+    Returns
+    -------
+    (k + b, 3) float64
+        The ``k`` top vertices, then the ``b`` outline vertices at z = 0.
+    """
+    check_shape(top_mm, ("ny", "nx"), "top_mm")
+    nx = top_mm.shape[1]
+    z = top_mm.ravel()[layout.top_nodes]
+    if not (np.isfinite(z).all() and z.min() > 0):
+        raise DegenerateGeometryError("height grid needs finite nodes above the base", shape=top_mm.shape)
+    ti, tj = np.divmod(layout.top_nodes, nx)
+    bi, bj = np.divmod(layout.bottom_nodes, nx)
+    top = np.column_stack([tj * cell_mm, ti * cell_mm, z])
+    bottom = np.column_stack([bj * cell_mm, bi * cell_mm, np.zeros(bi.size)])
+    return np.concatenate([top, bottom]).astype(np.float64)
+
+
+def harmonic_fill(heights: FloatArray, known: BoolArray) -> FloatArray:
+    """Fill unknown nodes with the discrete harmonic (membrane) interpolant of the known ones.
+
+    Solves the 4-neighbour Laplace equation on the unknown nodes with the known nodes held fixed
+    (natural boundary at the grid border): smooth, no overshoot beyond the known range.
+
+    Parameters
+    ----------
+    heights : (ny, nx) float64
+        Values at the known nodes (others ignored).
+    known : (ny, nx) bool
+        At least one node known.
+
+    Returns
+    -------
+    (ny, nx) float64
+    """
+    out = heights.copy()
+    unknown = ~known
+    n_unknown = int(unknown.sum())
+    if n_unknown == 0:
+        return out
+    if not known.any():
+        raise DegenerateGeometryError("no known height to fill from", grid=list(heights.shape))
+    ny, nx = heights.shape
+    index = np.full(heights.shape, -1, dtype=np.int64)
+    index[unknown] = np.arange(n_unknown)
+    rows: list[IntArray] = []
+    cols: list[IntArray] = []
+    degree = np.zeros(heights.shape)
+    rhs = np.zeros(heights.shape)
+    values = np.where(known, heights, 0.0)
+    for di, dj in ((1, 0), (-1, 0), (0, 1), (0, -1)):
+        # Pairs (p, q) of grid neighbours with p unknown: p gains degree, q joins the row or rhs.
+        p_sl = (slice(max(-di, 0), ny - max(di, 0)), slice(max(-dj, 0), nx - max(dj, 0)))
+        q_sl = (slice(max(di, 0), ny - max(-di, 0)), slice(max(dj, 0), nx - max(-dj, 0)))
+        p_unknown = unknown[p_sl]
+        degree[p_sl] += p_unknown
+        q_idx = index[q_sl]
+        link = p_unknown & (q_idx >= 0)
+        rows.append(index[p_sl][link])
+        cols.append(q_idx[link])
+        rhs[p_sl] += np.where(p_unknown & known[q_sl], values[q_sl], 0.0)
+    r = np.concatenate(rows)
+    c = np.concatenate(cols)
+    diag = degree[unknown]
+    matrix = sparse.csr_matrix(
+        (
+            np.concatenate([diag, -np.ones(r.size)]),
+            (np.concatenate([np.arange(n_unknown), r]), np.concatenate([np.arange(n_unknown), c])),
+        ),
+        shape=(n_unknown, n_unknown),
+    )
+    out[unknown] = spsolve(matrix.tocsc(), rhs[unknown])
+    return out
