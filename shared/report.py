@@ -317,10 +317,6 @@ class MetricsReport(BaseModel):
         "measured_fraction, sigma_m {mean, p95}, samples.",
         default=None,
     )
-    mosaic: dict[str, Any] | None = _f(
-        "Multi-pair jobs only: per-pair facts, failed pairs, cross-pair disagreement in the overlaps.",
-        default=None,
-    )
     printable: PrintableReport = _f("The printable solid.")
     artifacts: list[str] = _f("Files the job wrote.")
     notes: list[str] = _f("What a reader must know (inferred regions, assumed calibration).")

@@ -42,10 +42,16 @@ class MosaicParams(BaseModel):
         description="DEM cell at print scale, mm: the solid route's 320 cells over 120 mm, finer than a "
         "0.4 mm nozzle can show.",
     )
-    min_cell_samples: float = Field(
-        3.0,
-        description="The DEM cell is grown (×1.25 steps) until the median occupied cell holds ≥ 3 samples: "
-        "a weighted median and a spread need three.",
+    min_cell_samples: int = Field(
+        3,
+        description="A cell with ≥ 3 samples checks itself (a weighted median and a spread need three); "
+        "fewer are checked against their neighbours.",
+    )
+    min_cell_coverage: float = Field(
+        0.85,
+        description="The DEM cell is grown (×1.25 steps) from the print resolution until 85 % of the cells "
+        "inside the data's outline hold ≥ min_cell_samples samples, so the far field is not a speckle of "
+        "empty cells (the measured-fraction target of a print top is 0.85).",
     )
     max_cells: int = Field(
         1_000_000,
@@ -82,13 +88,14 @@ class MosaicParams(BaseModel):
     )
     fill_tension_cells: float = Field(
         8.0,
-        description="Tension length of the hole fill, cells: below it the fill bends like a thin plate, "
-        "beyond it relaxes flat (the completion's spline).",
+        description="Smoothing length λ of the hole fill, cells: what is carried d cells into a hole is "
+        "smoothed over sqrt(λ·d) (the completion's conservative fill), so seams between rims vanish.",
     )
     fill_sigma_growth: float = Field(
-        0.1,
-        description="An inferred cell's σ grows by 0.1 m per metre from the nearest measurement: Mars "
-        "regolith's relief decorrelates over metres (10 cm rocks at 1 m spacing).",
+        0.2,
+        description="An inferred cell's σ grows by 0.2 m per metre from the nearest measurement: the fill "
+        "carries no slope across a hole, and rocky ground slopes ~11° (1 in 5) over a metre (synthetic "
+        "rock fields: 0.1 left 23 % of filled cells outside 2σ).",
     )
     overlap_min_samples: int = Field(
         2,

@@ -228,7 +228,8 @@ def record_rover_pose(record: dict[str, Any]) -> dict[str, Any]:
         w, x, y, z rotating rover vectors into site axes) when given and well-formed.  Keys that
         the record lacks are left out.
     """
-    ext = record.get("extended") if isinstance(record.get("extended"), dict) else {}
+    extended = record.get("extended")
+    ext: dict[str, Any] = extended if isinstance(extended, dict) else {}
     out: dict[str, Any] = {}
     site, drive = record.get("site", ext.get("site")), record.get("drive", ext.get("drive"))
     if site not in (None, "", "UNK"):

@@ -1,4 +1,4 @@
-"""Interior holes of a fused DEM: filled by the completion's tension spline, σ growing with distance.
+"""Interior holes of a fused DEM: filled by the completion's conservative fill, σ growing with distance.
 
 Only holes surrounded by measurement are filled (a morphological closing of the measured cells
 by ``fill_max_hole_m``, its enclosed holes included); what lies beyond the data's outline stays
@@ -10,7 +10,7 @@ from __future__ import annotations
 import numpy as np
 from scipy import ndimage
 
-from services.worker.pipeline.completion.fills import inpaint_residual
+from services.worker.pipeline.completion.fills import conservative_fill
 from services.worker.pipeline.params_mosaic import MosaicParams
 from services.worker.pipeline.types import BoolArray, FloatArray
 
@@ -45,7 +45,8 @@ def fill_holes(
     Returns
     -------
     height, sigma : (H, W) float64, metres
-        Measured cells as given, filled holes from the spline with
+        Measured cells as given, filled holes from the completion's conservative fill (the
+        nearest measured height smoothed, no slope carried across a hole, always solvable) with
         σ = sqrt(σ_nearest² + (growth·d)²), NaN elsewhere.
     """
     out_h = np.where(measured, height, np.nan)
@@ -61,7 +62,7 @@ def fill_holes(
     r0, r1 = max(rows[0] - 2, 0), min(rows[-1] + 3, region.shape[0])
     c0, c1 = max(cols[0] - 2, 0), min(cols[-1] + 3, region.shape[1])
     box = (slice(r0, r1), slice(c0, c1))
-    filled = inpaint_residual(np.nan_to_num(out_h[box]), measured[box], region[box], params.fill_tension_cells)
+    filled = conservative_fill(np.nan_to_num(out_h[box]), measured[box], region[box], params.fill_tension_cells)
     out_h[box] = np.where(region[box], filled, out_h[box])
     distance, (ii, jj) = ndimage.distance_transform_edt(~measured, return_indices=True)
     nearest = np.where(measured, sigma, 0.0)[ii, jj]

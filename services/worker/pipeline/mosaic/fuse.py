@@ -76,7 +76,11 @@ def height_sigma(points: FloatArray, sigma_range: FloatArray, centres: FloatArra
 
 
 def choose_cell(points: FloatArray, scale_mm_per_m: float, params: MosaicParams) -> float:
-    """DEM cell size, metres: the print resolution, grown until cells hold enough samples.
+    """DEM cell size, metres: the print resolution, grown until the data's outline is covered.
+
+    The cell starts at the print resolution and grows by 25 % steps until ``min_cell_coverage``
+    of the cells inside the data's outline hold ``min_cell_samples`` samples: far, sparse rays
+    then still fill their cells instead of leaving a speckle of empty ones.
 
     Parameters
     ----------
@@ -84,22 +88,27 @@ def choose_cell(points: FloatArray, scale_mm_per_m: float, params: MosaicParams)
     scale_mm_per_m : float
         Print scale.
     params : MosaicParams
-        ``cell_print_mm``, ``min_cell_samples``, ``max_cells``.
+        ``cell_print_mm``, ``min_cell_samples``, ``min_cell_coverage``, ``max_cells``.
 
     Returns
     -------
     float
         Cell edge, metres.
     """
+    from scipy import ndimage
+
     cell = params.cell_print_mm / scale_mm_per_m
     lo, hi = points[:, :2].min(axis=0), points[:, :2].max(axis=0)
     span = np.maximum(hi - lo, 1e-9)
     cell = max(cell, float(np.sqrt(span[0] * span[1] / params.max_cells)))
     for _ in range(40):
         keys = np.floor((points[:, :2] - lo) / cell).astype(np.int64)
-        flat = keys[:, 1] * (int(span[0] // cell) + 2) + keys[:, 0]
-        _, counts = np.unique(flat, return_counts=True)
-        if float(np.median(counts)) >= params.min_cell_samples:
+        shape = (int(keys[:, 1].max()) + 1, int(keys[:, 0].max()) + 1)
+        counts = np.bincount(keys[:, 1] * shape[1] + keys[:, 0], minlength=shape[0] * shape[1]).reshape(shape)
+        occupied = counts >= params.min_cell_samples
+        # The data's outline at this cell: occupied cells closed over one-cell gaps, holes included.
+        outline = ndimage.binary_fill_holes(ndimage.binary_closing(np.pad(occupied, 2), iterations=2))[2:-2, 2:-2]
+        if occupied.sum() >= params.min_cell_coverage * max(int(outline.sum()), 1):
             break
         cell *= 1.25
     return float(cell)

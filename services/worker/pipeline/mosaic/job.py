@@ -8,7 +8,6 @@ fails only when every pair does.
 
 from __future__ import annotations
 
-import importlib
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, replace
 from typing import TYPE_CHECKING, Any
@@ -134,9 +133,8 @@ def fuse_and_print(
     dem = fuse(pairs, ctx.params.mosaic, print_size_mm=ctx.options.print_size_mm)
     section = mosaic_section(pairs, dem, ctx, failures)
     source = _merged_source(pairs)
-    print_dem_job: Callable[..., MetricsReport] = importlib.import_module(
-        "services.worker.pipeline.dem_job"
-    ).print_dem_job  # the print stage's entry point (branch ``print``)
+    from services.worker.pipeline.dem_job import print_dem_job
+
     return print_dem_job(dem, ctx, source=source, extra_sections={"mosaic": section.model_dump(mode="json")})
 
 
