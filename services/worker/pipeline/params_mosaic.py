@@ -47,11 +47,12 @@ class MosaicParams(BaseModel):
         description="A cell with ≥ 3 samples checks itself (a weighted median and a spread need three); "
         "fewer are checked against their neighbours.",
     )
-    min_cell_coverage: float = Field(
-        0.85,
-        description="The DEM cell is grown (×1.25 steps) from the print resolution until 85 % of the cells "
-        "inside the data's outline hold ≥ min_cell_samples samples, so the far field is not a speckle of "
-        "empty cells (the measured-fraction target of a print top is 0.85).",
+    coarse_levels: int = Field(
+        4,
+        ge=0,
+        description="Cells too sparse to measure at the DEM's cell are measured on grids 2, 4, 8 and 16 times "
+        "coarser: a Navcam's far rows are metres apart on the ground, so the far field would otherwise be a "
+        "speckle of empty cells (sol-395 pairs at 3.6 cm: 45 % of the data's outline measured).",
     )
     max_cells: int = Field(
         1_000_000,
@@ -96,6 +97,12 @@ class MosaicParams(BaseModel):
         description="An inferred cell's σ grows by 0.2 m per metre from the nearest measurement: the fill "
         "carries no slope across a hole, and rocky ground slopes ~11° (1 in 5) over a metre (synthetic "
         "rock fields: 0.1 left 23 % of filled cells outside 2σ).",
+    )
+    coarse_max_print_mm: float = Field(
+        6.0,
+        description="No coarse level wider than 6 mm at print scale: beyond that a cell averages away "
+        "rocks a print shows (a 30 cm rock is 3 mm on a 120 mm print of 12 m), and its σ is no longer "
+        "honest on rocky ground.",
     )
     overlap_min_samples: int = Field(
         2,

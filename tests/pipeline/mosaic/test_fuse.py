@@ -145,3 +145,17 @@ def test_fill_region_takes_interior_holes_only() -> None:
     measured[:, 35:] = False  # the data's edge
     region = fill_region(measured, 8.0)
     assert region[18:22, 18:22].all() and not region[:, 36:].any()
+
+
+def test_sparse_far_field_is_measured_on_coarser_levels_honestly(terrain: Terrain) -> None:
+    # Few image rows reaching far: at the DEM's cell many far cells hold no sample.
+    view = view_points(terrain, 30.0, pair_id="sparse", seed=6, rows=60, cols=300, max_range=20.0)
+    fine_only = fuse([view], PARAMS.model_copy(update={"coarse_levels": 0}))
+    pyramid = fuse([view], PARAMS)
+    assert pyramid.cell_m == fine_only.cell_m
+    coarse = pyramid.measured & ~fine_only.measured
+    assert coarse.sum() > 0.1 * fine_only.measured.sum() and not (fine_only.measured & ~pyramid.measured).any()
+    err = np.abs(_errors(pyramid, terrain))
+    assert np.median(err[coarse]) < 0.03 and (err[coarse] <= 2.0 * pyramid.sigma[coarse]).mean() >= 0.85
+    # Coarse cells know less than fine ones and say so.
+    assert np.median(pyramid.sigma[coarse]) > np.median(pyramid.sigma[fine_only.measured])

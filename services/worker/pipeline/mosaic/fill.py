@@ -19,11 +19,14 @@ __all__ = ["fill_holes", "fill_region"]
 
 def fill_region(measured: BoolArray, max_hole_cells: float) -> BoolArray:
     """Unmeasured cells enclosed by measurement: holes up to ``max_hole_cells`` across, (H, W) bool."""
-    radius = max(1, int(np.ceil(max_hole_cells / 2.0)))
-    disc = np.hypot(*np.mgrid[-radius : radius + 1, -radius : radius + 1]) <= radius
-    padded = np.pad(measured, radius + 1)
-    closed = ndimage.binary_closing(padded, structure=disc)[radius + 1 : -radius - 1, radius + 1 : -radius - 1]
-    footprint = ndimage.binary_fill_holes(closed | measured)
+    radius = max(1.0, max_hole_cells / 2.0)
+    pad = int(np.ceil(radius)) + 1
+    padded = np.pad(measured, pad)
+    # A closing by a disc of that radius, through distance transforms (memory and time linear in
+    # the grid, unlike a structuring element hundreds of cells wide).
+    dilated = ndimage.distance_transform_edt(~padded) <= radius
+    closed = ndimage.distance_transform_edt(dilated) > radius
+    footprint = ndimage.binary_fill_holes(closed[pad:-pad, pad:-pad] | measured)
     return np.asarray(footprint & ~measured, dtype=bool)
 
 

@@ -47,6 +47,7 @@ class CellStats:
     sigma: FloatArray  # (C,) metres
     count: npt.NDArray[np.int32]  # (C,) inlier samples
     rejected_fraction: FloatArray  # (C,) weight share rejected, NaN where empty
+    spread: FloatArray  # (C,) weighted variance of the inliers about their mean, m²
     inlier: np.ndarray  # (N,) bool, per sample
 
 
@@ -76,11 +77,10 @@ def height_sigma(points: FloatArray, sigma_range: FloatArray, centres: FloatArra
 
 
 def choose_cell(points: FloatArray, scale_mm_per_m: float, params: MosaicParams) -> float:
-    """DEM cell size, metres: the print resolution, grown until the data's outline is covered.
+    """DEM cell size, metres: the print resolution, grown until the median occupied cell has enough samples.
 
-    The cell starts at the print resolution and grows by 25 % steps until ``min_cell_coverage``
-    of the cells inside the data's outline hold ``min_cell_samples`` samples: far, sparse rays
-    then still fill their cells instead of leaving a speckle of empty ones.
+    Where the data is sparser than that (the far field), :func:`fuse` measures on coarser
+    levels of the same grid instead of leaving a speckle of empty cells.
 
     Parameters
     ----------
@@ -88,27 +88,21 @@ def choose_cell(points: FloatArray, scale_mm_per_m: float, params: MosaicParams)
     scale_mm_per_m : float
         Print scale.
     params : MosaicParams
-        ``cell_print_mm``, ``min_cell_samples``, ``min_cell_coverage``, ``max_cells``.
+        ``cell_print_mm``, ``min_cell_samples``, ``max_cells``.
 
     Returns
     -------
     float
         Cell edge, metres.
     """
-    from scipy import ndimage
-
     cell = params.cell_print_mm / scale_mm_per_m
     lo, hi = points[:, :2].min(axis=0), points[:, :2].max(axis=0)
     span = np.maximum(hi - lo, 1e-9)
     cell = max(cell, float(np.sqrt(span[0] * span[1] / params.max_cells)))
     for _ in range(40):
         keys = np.floor((points[:, :2] - lo) / cell).astype(np.int64)
-        shape = (int(keys[:, 1].max()) + 1, int(keys[:, 0].max()) + 1)
-        counts = np.bincount(keys[:, 1] * shape[1] + keys[:, 0], minlength=shape[0] * shape[1]).reshape(shape)
-        occupied = counts >= params.min_cell_samples
-        # The data's outline at this cell: occupied cells closed over one-cell gaps, holes included.
-        outline = ndimage.binary_fill_holes(ndimage.binary_closing(np.pad(occupied, 2), iterations=2))[2:-2, 2:-2]
-        if occupied.sum() >= params.min_cell_coverage * max(int(outline.sum()), 1):
+        _, counts = np.unique(keys[:, 1] * (int(span[0] // cell) + 2) + keys[:, 0], return_counts=True)
+        if float(np.median(counts)) >= params.min_cell_samples:
             break
         cell *= 1.25
     return float(cell)
@@ -162,7 +156,7 @@ def cell_statistics(
         rejected = np.where(occupied, 1.0 - sw / total, np.nan)
     mean[sw <= 0] = np.nan
     sig[sw <= 0] = np.nan
-    return CellStats(mean, sig, count, rejected, inlier)
+    return CellStats(mean, sig, count, rejected, spread, inlier)
 
 
 def fuse(pairs: Sequence[FramePoints], params: MosaicParams, *, print_size_mm: float = _DEFAULT_PRINT_MM) -> Dem:
@@ -209,9 +203,78 @@ def fuse(pairs: Sequence[FramePoints], params: MosaicParams, *, print_size_mm: f
     agree = np.nan_to_num(stats.rejected_fraction.reshape(shape), nan=1.0) <= params.max_rejected_fraction
     measured = np.isfinite(height) & agree & (sigma * scale <= params.measured_sigma_mm)
     measured &= ~isolated_outliers(height, sigma, count, params)
+    # Samples lie anywhere in their cell, not at its centre: on a slope g that is g·cell/sqrt(6)
+    # of height (a uniform offset over a square), which few samples do not average away.
+    gy, gx = np.gradient(height, cell)
+    slope = np.nan_to_num(np.hypot(gx, gy), nan=0.0)
+    sigma = np.sqrt(sigma**2 + (slope * cell) ** 2 / 6.0 / np.maximum(count, 1))
+    measured &= sigma * scale <= params.measured_sigma_mm
+    i, j = np.divmod(flat, shape[1])
+    from scipy import ndimage
+
+    # How far (cells) each cell is from a cell holding any sample: a coarse level fills no farther.
+    gap = ndimage.distance_transform_edt(np.bincount(flat, minlength=shape[0] * shape[1]).reshape(shape) == 0)
+    for level in range(1, params.coarse_levels + 1):
+        if 2**level * cell * scale > params.coarse_max_print_mm:
+            break
+        near = gap <= 2 ** (level - 1)
+        _coarse_level(i, j, pts[:, 2], sig_h, 2**level, scale, params, (height, sigma, count, measured), near)
     filled_h, filled_s = fill_holes(height, sigma, measured, cell, params)
     counts: npt.NDArray[np.int32] = np.where(measured, count, 0).astype(np.int32)
     return Dem(filled_h, filled_s, counts, measured, origin, float(cell), pairs[0].frame)
+
+
+def _coarse_level(
+    i: IntArray,
+    j: IntArray,
+    heights: FloatArray,
+    sigma_h: FloatArray,
+    factor: int,
+    scale: float,
+    params: MosaicParams,
+    grids: tuple[FloatArray, FloatArray, npt.NDArray[np.int32], npt.NDArray[np.bool_]],
+    near: npt.NDArray[np.bool_],
+) -> None:
+    """Measure still-unmeasured cells on a grid ``factor`` times coarser (in place).
+
+    Coarse cells of enough agreeing samples are interpolated bilinearly (between their centres,
+    over the valid ones) to the unmeasured fine cells ``near`` data; the σ adds the samples'
+    spread within the coarse cell (the relief the coarse cell cannot resolve) to the coarse
+    mean's own, so sparse far-field data is measured honestly coarse, without terraces.
+    """
+    height, sigma, count, measured = grids
+    h, w = height.shape
+    ch, cw = -(-h // factor), -(-w // factor)
+    stats = cell_statistics((i // factor) * cw + (j // factor), heights, sigma_h, ch * cw, params)
+    fine_sigma = np.sqrt(stats.sigma**2 + np.nan_to_num(stats.spread, nan=np.inf))
+    ok = (
+        (stats.count >= params.min_cell_samples)
+        & (np.nan_to_num(stats.rejected_fraction, nan=1.0) <= params.max_rejected_fraction)
+        & (fine_sigma * scale <= params.measured_sigma_mm)
+    )
+    want = ~measured & near & ok.reshape(ch, cw)[(np.arange(h) // factor)[:, None], (np.arange(w) // factor)[None, :]]
+    fi, fj = np.nonzero(want)
+    if fi.size == 0:
+        return
+    # Fine-cell centres in coarse-cell units, and their four surrounding coarse centres.
+    y, x = (fi + 0.5) / factor - 0.5, (fj + 0.5) / factor - 0.5
+    y0, x0 = np.floor(y).astype(np.int64), np.floor(x).astype(np.int64)
+    acc_h, acc_s, acc_w = np.zeros(fi.size), np.zeros(fi.size), np.zeros(fi.size)
+    for dy in (0, 1):
+        for dx in (0, 1):
+            ci, cj = y0 + dy, x0 + dx
+            inside = (ci >= 0) & (ci < ch) & (cj >= 0) & (cj < cw)
+            idx = np.clip(ci, 0, ch - 1) * cw + np.clip(cj, 0, cw - 1)
+            wgt = (1.0 - np.abs(y - ci)) * (1.0 - np.abs(x - cj)) * (inside & ok[idx])
+            acc_h += wgt * np.nan_to_num(stats.height[idx])
+            acc_s += wgt * np.nan_to_num(fine_sigma[idx])
+            acc_w += wgt
+    good = acc_w > 1e-9
+    fi, fj = fi[good], fj[good]
+    height[fi, fj] = acc_h[good] / acc_w[good]
+    sigma[fi, fj] = acc_s[good] / acc_w[good]
+    count[fi, fj] = stats.count[(fi // factor) * cw + (fj // factor)]
+    measured[fi, fj] = True
 
 
 def isolated_outliers(

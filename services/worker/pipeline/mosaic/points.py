@@ -109,7 +109,7 @@ def pair_points(job: RunInput, ctx: RunContext, *, pair_id: str) -> FramePoints:
     # sigma_z = z^2 sigma_d / (f B), along the ray: the range error scales by the ray length.
     sigma_r = z**2 * sig_d / fb * ray_len
     keep = valid & np.isfinite(sig_d) & (rng > params.mosaic.min_range_m)
-    if rotation is None:
+    if job.camera_models is None:
         keep &= (z > depth_range[0]) & (z < depth_range[1])
     points_cam = rays * z[..., None]
     if not keep.any():
@@ -138,8 +138,9 @@ def pair_points(job: RunInput, ctx: RunContext, *, pair_id: str) -> FramePoints:
     else:
         enu, centre = _camera_ground(pts, grid_keep, job.up, params)
         frame = CAMERA_FRAME
-    metric = not assumed
-    if metric:
+    # Camera models make depths metric and the print tolerance decides how far to trust them; an
+    # upload keeps its depth range (JobOptions.depth_min_m/max_m), as a single-pair job does.
+    if job.camera_models is not None:
         scale_keep, cut = tolerance_cut(enu, sig, options.print_size_mm, params.mosaic)
         enu, sig, cols = enu[scale_keep], sig[scale_keep], cols[scale_keep]
         info["tolerance_cut"] = cut
