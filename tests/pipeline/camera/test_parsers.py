@@ -86,3 +86,15 @@ def test_feature_msl_record_without_model_is_nominal() -> None:
     assert model.frame == CAMERA_FRAME
     thumb = from_api_record(msl_item(2))
     assert (thumb.width, thumb.height) == (64, 64)
+
+
+def test_feature_record_rover_pose() -> None:
+    from services.worker.pipeline.camera.parsers import record_rover_pose
+
+    pose = record_rover_pose(m2020_record())
+    assert pose["site"] == 9 and pose["drive"] == "364"
+    assert pose["rover_xyz"] == pytest.approx([0.717466, -20.9614, -1.13208])
+    assert pose["rover_attitude"] == pytest.approx([0.342374, 0.0459087, 0.0248574, -0.938112])
+    # Missing or malformed fields are left out, never guessed.
+    assert record_rover_pose({"site": "UNK", "attitude": "(1,2)", "extended": {"xyz": "(a,b,c)"}}) == {}
+    assert record_rover_pose({"site": 17, "drive": 1064}) == {"site": 17, "drive": "1064"}

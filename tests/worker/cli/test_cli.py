@@ -37,7 +37,7 @@ def scene_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
 def test_help_lists_every_command() -> None:
     res = marsprint("--help")
     assert res.returncode == 0
-    for cmd in ("demo", "reconstruct", "disparity", "complete", "synth"):
+    for cmd in ("demo", "reconstruct", "mosaic", "disparity", "complete", "synth"):
         assert cmd in res.stdout
         sub = marsprint(cmd, "--help")
         assert sub.returncode == 0, sub.stderr
