@@ -142,35 +142,39 @@ def plane_residual(disparity: Float32Array, window: int) -> Float32Array:
 
     check_shape(disparity, ("H", "W"), "disparity")
     valid = np.isfinite(disparity)
-    w = valid.astype(np.float64)
+    w = valid.astype(np.float32)
     d = np.where(valid, disparity, 0.0).astype(np.float64)
-    h, wd = disparity.shape
-    # Window-local coordinates (centred on the window's own pixel), small and exact in float64.
-    yy, xx = np.mgrid[0:h, 0:wd].astype(np.float64)
-    xx -= wd / 2.0
-    yy -= h / 2.0
+    r = window // 2
+    one = np.ones(window)
+    off = np.arange(-r, r + 1, dtype=np.float64)  # window offsets of the taps
 
-    def box(a: npt.NDArray[np.float64]) -> npt.NDArray[np.float64]:
-        return np.asarray(
-            cv2.boxFilter(a, -1, (window, window), normalize=False, borderType=cv2.BORDER_CONSTANT), np.float64
-        )
+    def corr(
+        img: npt.NDArray[np.floating], along_x: npt.NDArray[np.float64], along_y: npt.NDArray[np.float64]
+    ) -> npt.NDArray[np.float64]:
+        # Sum over the window of along_x(dx)·along_y(dy)·img(pixel + offset), zero outside the image:
+        # every moment kernel here is separable, so two 1-D passes do it.
+        depth = cv2.CV_32F if img.dtype == np.float32 else cv2.CV_64F
+        out = cv2.sepFilter2D(img, depth, along_x.astype(img.dtype), along_y.astype(img.dtype),
+                              borderType=cv2.BORDER_CONSTANT)  # fmt: skip
+        return np.asarray(out, dtype=np.float64)
 
-    s, sx, sy = box(w), box(w * xx), box(w * yy)
-    lx, ly = sx - xx * s, sy - yy * s
-    lxx = box(w * xx * xx) - 2 * xx * sx + xx * xx * s
-    lyy = box(w * yy * yy) - 2 * yy * sy + yy * yy * s
-    lxy = box(w * xx * yy) - xx * sy - yy * sx + xx * yy * s
-    sd = box(d)
-    sxd, syd = box(d * xx), box(d * yy)
-    lxd, lyd = sxd - xx * sd, syd - yy * sd
-    normal = np.stack(
-        [np.stack([s, lx, ly], -1), np.stack([lx, lxx, lxy], -1), np.stack([ly, lxy, lyy], -1)], -2
-    )  # (H, W, 3, 3) normal equations of d ≈ c0 + c1·x' + c2·y'
-    rhs = np.stack([sd, lxd, lyd], -1)  # (H, W, 3)
-    enough = s >= 6
-    normal[~enough] = np.eye(3)
-    coef = np.linalg.solve(normal + 1e-9 * np.eye(3), rhs[..., None])[..., 0]
-    rss = box(d * d) - (coef * rhs).sum(axis=-1)
+    # Moments in window-local coordinates: the mask's are small integers (exact in float32), the
+    # disparity's are summed in float64 (a 0.01 px residual under d² ~ 10⁴ needs it).
+    s, lx, ly = corr(w, one, one), corr(w, off, one), corr(w, one, off)
+    lxx, lyy, lxy = corr(w, off**2, one), corr(w, one, off**2), corr(w, off, off)
+    sd, lxd, lyd = corr(d, one, one), corr(d, off, one), corr(d, one, off)
+    sdd = corr(d * d, one, one)
+    # Normal equations of d ≈ c0 + c1·x' + c2·y' per window, solved in closed form (the symmetric
+    # 3 × 3 matrix [[s, lx, ly], [lx, lxx, lxy], [ly, lxy, lyy]] by its adjugate).
+    a00, a01, a02 = lyy * lxx - lxy**2, ly * lxy - lx * lyy, lx * lxy - ly * lxx
+    a11, a12, a22 = s * lyy - ly**2, lx * ly - s * lxy, s * lxx - lx**2
+    det = s * a00 + lx * a01 + ly * a02
+    enough = (s >= 6) & (np.abs(det) > 1e-6)
+    inv_det = np.where(enough, 1.0 / np.where(enough, det, 1.0), 0.0)
+    c0 = (a00 * sd + a01 * lxd + a02 * lyd) * inv_det
+    c1 = (a01 * sd + a11 * lxd + a12 * lyd) * inv_det
+    c2 = (a02 * sd + a12 * lxd + a22 * lyd) * inv_det
+    rss = sdd - (c0 * sd + c1 * lxd + c2 * lyd)
     with np.errstate(invalid="ignore", divide="ignore"):
         rms = np.sqrt(np.maximum(rss, 0.0) / np.maximum(s - 3.0, 1.0))
     out: Float32Array = np.where(enough, rms, np.nan).astype(np.float32)
