@@ -277,12 +277,19 @@ class MosaicReport(BaseModel):
     frame: str = _f("The common frame of the DEM (rover of one site/drive, a site, or a camera).")
     cell_m: float = _f("DEM cell size, metres.")
     dem_shape: list[int] = _f("DEM rows, columns.")
-    scale_mm_per_m: float = _f("Print millimetres per metre of ground.")
-    measured_fraction_top: float | None = _f("Measured share of the DEM cells under the print top.", default=None)
-    sigma_top_mean_mm: float | None = _f("Mean 1-σ height of the top at print scale, mm.", default=None)
-    sigma_top_p95_mm: float | None = _f("95th percentile 1-σ height of the top at print scale, mm.", default=None)
-    sigma_top_mean_cm: float | None = _f("Mean 1-σ height of the top, real centimetres.", default=None)
-    sigma_top_p95_cm: float | None = _f("95th percentile 1-σ height of the top, real centimetres.", default=None)
+    scale_mm_per_m: float = _f(
+        "Print millimetres per metre over the whole fused DEM (the print's own scale follows its footprint)."
+    )
+    measured_fraction_top: float | None = _f(
+        "Measured share of the print top (of the DEM's data cells until the DEM is printed).", default=None
+    )
+    sigma_top_mean_mm: float | None = _f("Mean 1-σ height of the print top at print scale, mm.", default=None)
+    sigma_top_p95_mm: float | None = _f("95th percentile 1-σ height of the print top at print scale, mm.", default=None)
+    sigma_top_mean_cm: float | None = _f("Mean 1-σ height of the print top, real centimetres.", default=None)
+    sigma_top_p95_cm: float | None = _f("95th percentile 1-σ height of the print top, real centimetres.", default=None)
+    dem_measured_fraction: float | None = _f(
+        "Measured share of the fused DEM's data cells (measured + filled interior holes).", default=None
+    )
     overlap_cells: int = _f("Cells measured by two pairs or more.", default=0)
     overlap_disagreement_median_m: float | None = _f("Median |h_a − h_b| over overlap cells, metres.", default=None)
     overlap_disagreement_p95_m: float | None = _f(
