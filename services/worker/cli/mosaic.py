@@ -46,12 +46,15 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     fields = JobOptions.model_fields
     if "--footprint" not in p._option_string_actions:  # unless the shared job options gained it
         p.add_argument(
-            "--footprint", choices=[f.value for f in Footprint], default=None, help=fields["footprint"].description
+            "--footprint",
+            choices=[f.value for f in Footprint],
+            default=None,
+            help=(fields["footprint"].description or "").replace("%", "%%"),
         )
     if "--region" not in p._option_string_actions:
         p.add_argument(
             "--region", nargs=4, type=float, default=None, metavar=("E_MIN", "E_MAX", "N_MIN", "N_MAX"),
-            help=fields["region"].description,
+            help=(fields["region"].description or "").replace("%", "%%"),
         )  # fmt: skip
     p.set_defaults(func=_run)
 
