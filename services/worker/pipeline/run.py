@@ -144,6 +144,7 @@ def reconstruct(job: RunInput, ctx: RunContext) -> MetricsReport:
             grey_l, grey_r, options.stereo, params.stereo, calib=work_calib,
             max_disparity=_scaled_max_disparity(options.max_disparity, grey_l.shape[1], w0),
             depth_range_m=depth_range, iters=options.raft_iters, learned=ctx.learned, learned_params=params.learned,
+            with_sigma=False,  # the single-pair print uses no per-pixel sigma (mosaic.pair_points does)
         )  # fmt: skip
     with _stage(ctx, clock, "depth"):
         depth = pointcloud.depth_from_disparity(match.disparity, work_calib)
