@@ -178,6 +178,15 @@ class PrintableReport(BaseModel):
     winding_consistent: bool = _f("Every edge is traversed once in each direction.")
     euler_number: int = _f("V − E + F (2 for one closed genus-0 solid).")
     repair_deviation: RepairDeviation = _f("How far the solid moved the measured geometry.")
+    footprint: str | None = _f("Solid route: the footprint printed (measured, rectangle, disc, bbox, region).",
+                               default=None)  # fmt: skip
+    measured_fraction: float | None = _f("DEM prints: area fraction of the terrain top that is measured.", default=None)
+    sigma_top_mm: dict[str, float | None] | None = _f(
+        "DEM prints: height sigma of the top at print scale, mm ({mean, p95}).", default=None
+    )
+    sigma_top_cm: dict[str, float | None] | None = _f(
+        "DEM prints: height sigma of the top, real centimetres ({mean, p95}).", default=None
+    )
 
 
 class GroundTruthReport(BaseModel):

@@ -15,7 +15,7 @@ from collections.abc import Sequence
 from shared.errors import PipelineError
 
 #: Command modules, in the order ``--help`` lists them.
-COMMANDS = ["demo", "reconstruct", "disparity", "complete", "synth", "fetch", "rectify"]
+COMMANDS = ["demo", "reconstruct", "print-dem", "disparity", "complete", "synth", "fetch", "rectify"]
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -26,7 +26,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     for name in COMMANDS:
-        importlib.import_module(f"services.worker.cli.{name}").register(sub)
+        importlib.import_module(f"services.worker.cli.{name.replace('-', '_')}").register(sub)
     return parser
 
 

@@ -4,7 +4,7 @@ The DEM comes fused from many stereo pairs (:mod:`services.worker.pipeline.mosai
 (:func:`~services.worker.pipeline.inputs.load_dem`).  Like :func:`~services.worker.pipeline.run.reconstruct`,
 this module owns stage order, progress, cancellation at stage boundaries and timing (with
 ``run``'s stage helper and clock); the print is :func:`~services.worker.pipeline.printable.print_dem`,
-the files :func:`~services.worker.pipeline.export.write_dem_artifacts`, the report
+the files :func:`~services.worker.pipeline.demfiles.write_dem_artifacts`, the report
 :func:`~services.worker.pipeline.report.measure_dem`.
 """
 
@@ -12,7 +12,7 @@ from __future__ import annotations
 
 from typing import Any
 
-from services.worker.pipeline import export, printable, report
+from services.worker.pipeline import demfiles, printable, report
 from services.worker.pipeline.geometry.dem import Dem
 from services.worker.pipeline.resources import StageClock
 from services.worker.pipeline.run import RunContext, _stage
@@ -66,7 +66,7 @@ def print_dem_job(
         )  # fmt: skip
     with _stage(ctx, clock, "export"):
         header = dem_header(dem, options.footprint.value, options.vertical_exaggeration, source)
-        artifacts = export.write_dem_artifacts(
+        artifacts = demfiles.write_dem_artifacts(
             ctx.out_dir, dem, printed.mesh, options.formats, header=header, metadata=report.file_metadata(header)
         )
     with _stage(ctx, clock, "metrics"):

@@ -1,10 +1,11 @@
 """DEM files: ``dem.tif`` written and GeoTIFF DEMs read (rasterio), and the σ colour ramp of the print.
 
-Owns :func:`write_dem_geotiff` (four float32 bands: height m, sigma m, sample count, measured
-flag; nodata outside the data; the frame named in the file's tags and, where it is a CRS, as its
-CRS), :func:`read_dem_geotiff` (the checks behind :func:`~services.worker.pipeline.inputs.load_dem`:
-what is not a DEM is refused with a typed error), :func:`sigma_colors` and :func:`sigma_summary`
-(the printable mesh's per-vertex σ as colours and as 3MF / OBJ metadata).  rasterio is imported
+Owns :func:`write_dem_artifacts` (a DEM print's files), :func:`write_dem_geotiff` (four float32
+bands: height m, sigma m, sample count, measured flag; nodata outside the data; the frame named
+in the file's tags and, where it is a CRS, as its CRS), :func:`read_dem_geotiff` (the checks
+behind :func:`~services.worker.pipeline.inputs.load_dem`: what is not a DEM is refused with a
+typed error), :func:`sigma_colors` and :func:`sigma_summary` (the printable mesh's per-vertex σ
+as colours and as 3MF / OBJ metadata).  rasterio is imported
 on first use: only DEM jobs need GDAL.
 
 A GeoTIFF's rows run north to south; a :class:`~services.worker.pipeline.geometry.dem.Dem`'s
@@ -14,6 +15,8 @@ the way in and out.
 
 from __future__ import annotations
 
+import warnings
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -22,8 +25,18 @@ import numpy as np
 from services.worker.pipeline.geometry.dem import Dem
 from services.worker.pipeline.types import FloatArray, Mesh
 from shared.errors import DemBandsError, DemError, DemGeoreferenceError, DemNoDataError, DemTooLargeError
+from shared.schemas import OutputFormat
 
-__all__ = ["RAMP_LEGEND", "read_dem_geotiff", "sigma_colors", "sigma_summary", "write_dem_geotiff"]
+__all__ = [
+    "DEM_FILES",
+    "NO_SIGMA_RGB",
+    "RAMP_LEGEND",
+    "read_dem_geotiff",
+    "sigma_colors",
+    "sigma_summary",
+    "write_dem_artifacts",
+    "write_dem_geotiff",
+]
 
 #: Nodata value of ``dem.tif`` (every band): the SRTM convention, far below any Mars height.
 NODATA = -32768.0
@@ -39,11 +52,55 @@ _RAMP = np.array(
     [[0.0, 68, 1, 84], [0.25, 59, 82, 139], [0.5, 33, 145, 140], [0.75, 94, 201, 98], [1.0, 253, 231, 37]]
 )
 #: Vertices without a σ (walls, base): neutral stone, as in the preview.
-_NO_SIGMA_RGB = (150, 146, 140)
+NO_SIGMA_RGB = (150, 146, 140)
 RAMP_LEGEND = (
     f"uncertainty colours: height sigma 0 mm (dark blue) to >= {RAMP_MAX_MM:g} mm (yellow) at print scale; "
     f"grey = no estimate (walls, base)"
 )
+
+
+#: Files a DEM print writes besides the printable formats and the preview.
+DEM_FILES = ("dem.tif", "uncertainty.ply", "uncertainty.obj")
+
+
+def write_dem_artifacts(
+    out_dir: Path,
+    dem: Dem,
+    printed: Mesh,
+    formats: Sequence[OutputFormat],
+    *,
+    header: Sequence[str],
+    metadata: Mapping[str, str],
+) -> list[str]:
+    """Write a DEM print's files into ``out_dir``: ``dem.tif``, the printable formats, the σ meshes.
+
+    Parameters
+    ----------
+    out_dir : Path
+    dem : Dem
+        The DEM printed (``dem.tif``: height, sigma, sample count, measured flag).
+    printed : Mesh
+        Printable solid, millimetres, with per-vertex ``sigma`` (print mm).
+    formats : sequence of OutputFormat
+    header, metadata : OBJ comment lines and 3MF metadata (the σ summary is added to both).
+
+    Returns
+    -------
+    list of str
+        Names written: ``dem.tif``, ``printable.<ext>``, ``uncertainty.ply`` and ``uncertainty.obj``
+        (the solid coloured by its height σ, :func:`sigma_colors`).
+    """
+    from services.worker.pipeline.export import write_obj, write_ply_mesh, write_printable_files
+
+    write_dem_geotiff(out_dir / "dem.tif", dem)
+    summary = sigma_summary(printed)
+    meta = {**metadata, **summary}
+    lines = [*header, "sigma: " + ", ".join(f"{k}={v}" for k, v in summary.items())]
+    written = ["dem.tif", *write_printable_files(out_dir, printed, formats, header=lines, metadata=meta)]
+    ramp = sigma_colors(printed.sigma)
+    write_ply_mesh(out_dir / "uncertainty.ply", printed, colors=ramp)
+    write_obj(out_dir / "uncertainty.obj", printed, header_lines=[*lines, RAMP_LEGEND], colors=ramp)
+    return [*written, "uncertainty.ply", "uncertainty.obj"]
 
 
 def write_dem_geotiff(path: Path, dem: Dem) -> None:
@@ -58,7 +115,7 @@ def write_dem_geotiff(path: Path, dem: Dem) -> None:
         the :data:`FRAME_TAG` tag and, when it parses as a CRS, is the file's CRS.
     """
     import rasterio
-    from rasterio.transform import from_origin
+    from rasterio.transform import Affine
 
     h, w = dem.shape
     data = np.isfinite(dem.height)
@@ -74,7 +131,7 @@ def write_dem_geotiff(path: Path, dem: Dem) -> None:
     north = float(dem.origin[1]) + (h - 0.5) * dem.cell_m
     profile: dict[str, Any] = {
         "driver": "GTiff", "width": w, "height": h, "count": len(BANDS), "dtype": "float32",
-        "nodata": NODATA, "transform": from_origin(west, north, dem.cell_m, dem.cell_m),
+        "nodata": NODATA, "transform": Affine(dem.cell_m, 0.0, west, 0.0, -dem.cell_m, north),
         "compress": "deflate", "tiled": w >= 256 and h >= 256,
     }  # fmt: skip
     crs = _crs(dem.frame)
@@ -135,11 +192,14 @@ def read_dem_geotiff(path: Path, *, max_pixels: int) -> Dem:
         Every cell nodata or non-finite.
     """
     import rasterio
-    from rasterio.errors import RasterioError
+    from rasterio.errors import NotGeoreferencedWarning, RasterioError
 
     name = Path(path).name
     try:
-        src = rasterio.open(path)
+        with warnings.catch_warnings():
+            # A file without georeferencing is refused below, with its own code.
+            warnings.simplefilter("ignore", NotGeoreferencedWarning)
+            src = rasterio.open(path)
     except (RasterioError, OSError) as exc:
         raise DemError(f"{name}: not a readable GeoTIFF ({exc})", file=name) from None
     with src:
@@ -219,7 +279,7 @@ def sigma_colors(sigma: FloatArray | None) -> np.ndarray:
     s = np.asarray(sigma, dtype=np.float64)
     t = np.clip(np.nan_to_num(s, nan=0.0) / RAMP_MAX_MM, 0.0, 1.0)
     rgb = np.column_stack([np.interp(t, _RAMP[:, 0], _RAMP[:, k]) for k in (1, 2, 3)])
-    rgb[~np.isfinite(s)] = _NO_SIGMA_RGB
+    rgb[~np.isfinite(s)] = NO_SIGMA_RGB
     return np.asarray(np.rint(rgb), dtype=np.uint8)
 
 

@@ -34,7 +34,6 @@ __all__ = [
     "write_ply_mesh",
     "write_ply_points",
     "colorize_disparity",
-    "write_dem_artifacts",
     "write_dem_geotiff",
     "write_disparity_png",
     "write_job_artifacts",
@@ -142,50 +141,6 @@ def write_printable_files(
             write_3mf(path, printed, metadata=metadata)
         written.append(path.name)
     return written
-
-
-#: Files a DEM print writes besides the printable formats and the preview.
-DEM_FILES = ("dem.tif", "uncertainty.ply", "uncertainty.obj")
-
-
-def write_dem_artifacts(
-    out_dir: Path,
-    dem: Any,
-    printed: Mesh,
-    formats: Sequence[OutputFormat],
-    *,
-    header: Sequence[str],
-    metadata: Mapping[str, str],
-) -> list[str]:
-    """Write a DEM print's files into ``out_dir``: ``dem.tif``, the printable formats, the σ meshes.
-
-    Parameters
-    ----------
-    out_dir : Path
-    dem : Dem
-        The DEM printed (``dem.tif``: height, sigma, sample count, measured flag).
-    printed : Mesh
-        Printable solid, millimetres, with per-vertex ``sigma`` (print mm).
-    formats : sequence of OutputFormat
-    header, metadata : OBJ comment lines and 3MF metadata (the σ summary is added to both).
-
-    Returns
-    -------
-    list of str
-        Names written: ``dem.tif``, ``printable.<ext>``, ``uncertainty.ply`` and ``uncertainty.obj``
-        (the solid coloured by its height σ, :func:`~services.worker.pipeline.demfiles.sigma_colors`).
-    """
-    from services.worker.pipeline import demfiles
-
-    demfiles.write_dem_geotiff(out_dir / "dem.tif", dem)
-    summary = demfiles.sigma_summary(printed)
-    meta = {**metadata, **summary}
-    lines = [*header, "sigma: " + ", ".join(f"{k}={v}" for k, v in summary.items())]
-    written = ["dem.tif", *write_printable_files(out_dir, printed, formats, header=lines, metadata=meta)]
-    ramp = demfiles.sigma_colors(printed.sigma)
-    write_ply_mesh(out_dir / "uncertainty.ply", printed, colors=ramp)
-    write_obj(out_dir / "uncertainty.obj", printed, header_lines=[*lines, demfiles.RAMP_LEGEND], colors=ramp)
-    return [*written, "uncertainty.ply", "uncertainty.obj"]
 
 
 def write_dem_geotiff(path: str | Path, dem: Any) -> None:

@@ -67,3 +67,41 @@ def test_a_moved_grid_vertex_is_not_taken_for_a_height_grid() -> None:
     assert heightfield_grid(vertices, faces) is None
     points = np.array([[3.2, 0.1, 2.3], [-1.0, -1.0, 0.5]])
     np.testing.assert_allclose(point_mesh_distance(points, vertices, faces), brute_force(points, vertices, faces))
+
+
+def _masked_solid(seed: int) -> tuple[np.ndarray, np.ndarray]:
+    from services.worker.pipeline.geometry.heightfield import masked_layout
+    from services.worker.pipeline.printable.footprint import clean_cells
+    from services.worker.pipeline.printable.masked import masked_solid
+
+    rng = np.random.default_rng(seed)
+    ny, nx = rng.integers(4, 16, size=2)
+    cells = clean_cells(rng.random((ny - 1, nx - 1)) < 0.6)
+    heights = 1.0 + rng.uniform(0, 4, size=(ny, nx))
+    layout = masked_layout(cells)
+    return masked_solid(heights, layout, 0.7), layout.faces
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_masked_grid_solid_matches_brute_force_everywhere(seed: int) -> None:
+    from services.worker.pipeline.geometry.heightfield import masked_grid
+
+    rng = np.random.default_rng(seed)
+    vertices, faces = _masked_solid(seed)
+    assert heightfield_grid(vertices, faces) is None and masked_grid(vertices, faces) is not None
+    lo, hi = vertices.min(axis=0) - 3.0, vertices.max(axis=0) + 3.0
+    near = vertices[rng.integers(0, len(vertices), 150)] + rng.normal(0, 0.05, (150, 3))
+    points = np.concatenate([rng.uniform(lo, hi, size=(300, 3)), near])
+    np.testing.assert_allclose(point_mesh_distance(points, vertices, faces), brute_force(points, vertices, faces),
+                               atol=1e-9)  # fmt: skip
+
+
+def test_a_moved_masked_grid_vertex_is_not_taken_for_a_masked_grid() -> None:
+    from services.worker.pipeline.geometry.heightfield import masked_grid
+
+    vertices, faces = _masked_solid(1)
+    vertices[len(vertices) - 1, 0] += 0.2  # an outline vertex off its node
+    assert masked_grid(vertices, faces) is None
+    points = np.random.default_rng(0).uniform(vertices.min(axis=0), vertices.max(axis=0), size=(50, 3))
+    np.testing.assert_allclose(point_mesh_distance(points, vertices, faces), brute_force(points, vertices, faces),
+                               atol=1e-9)  # fmt: skip

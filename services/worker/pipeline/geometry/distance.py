@@ -12,6 +12,12 @@ the CLI's default path).
   horizontal distance.  Walls and base are planar and axis-aligned: a point whose projection
   onto a wall falls inside it is at its plane distance; otherwise the wall's nearest point is on
   its boundary, which lies on the top's border, the base or a corner edge, all measured anyway.
+* A masked height-grid solid (walls along any outline,
+  :func:`~services.worker.pipeline.geometry.heightfield.masked_grid`): the nearest top vertex
+  bounds the distance, the kept cells are searched in rings as above, and only the points the
+  base under the footprint is at |z|, and each point meets only the walls whose outline edge
+  is within its bound (+ half a cell) horizontally, measured exactly; a wall's bottom edge is
+  the base's outline, so that covers the base outside the footprint.
 * Any other mesh: every triangle is cut (longest-edge bisection) into pieces whose centroid lies
   within ``r`` of all their points, and a k-d tree holds the pieces' centroids.  A piece whose
   centroid is at distance ≥ ``D`` from a point is at distance ≥ ``D − r`` from it; with ``d`` the
@@ -26,7 +32,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from services.worker.pipeline.checks import check_shape
-from services.worker.pipeline.geometry.heightfield import HeightGrid, heightfield_grid
+from services.worker.pipeline.geometry.heightfield import HeightGrid, MaskedGrid, heightfield_grid, masked_grid
 from services.worker.pipeline.types import FloatArray, IntArray
 
 __all__ = ["point_mesh_distance", "point_triangle_distance"]
@@ -56,10 +62,18 @@ def point_mesh_distance(points: FloatArray, vertices: FloatArray, faces: IntArra
     points = np.asarray(points, dtype=np.float64)
     if points.shape[0] == 0:
         return np.zeros(0)
-    grid = heightfield_grid(np.asarray(vertices, dtype=np.float64), np.asarray(faces))
+    vertices, faces = np.asarray(vertices, dtype=np.float64), np.asarray(faces)
+    grid = heightfield_grid(vertices, faces)
     if grid is not None:
         return _height_grid_distance(points, grid)
-    tri = np.asarray(vertices, dtype=np.float64)[faces]  # (m, 3, 3)
+    masked = masked_grid(vertices, faces)
+    if masked is not None:
+        return _masked_grid_distance(points, masked, vertices, faces)
+    return _pieces_distance(points, vertices[faces])
+
+
+def _pieces_distance(points: FloatArray, tri: FloatArray) -> FloatArray:
+    """Exact distance from points to a triangle soup (m, 3, 3), by bisected pieces in a k-d tree."""
     pieces, parent = _bisect_to_radius(tri)
     centroid = pieces.mean(axis=1)
     radius = float(np.linalg.norm(pieces - centroid[:, None, :], axis=2).max())
@@ -128,6 +142,65 @@ def _height_grid_distance(points: FloatArray, grid: HeightGrid) -> FloatArray:
                 if near.any():
                     sel = todo[near]
                     best[sel] = np.minimum(best[sel], _cell_distance(points[sel], i[near], j[near], h, cell))
+    return best
+
+
+def _masked_grid_distance(points: FloatArray, grid: MaskedGrid, vertices: FloatArray, faces: IntArray) -> FloatArray:
+    """Exact distance from points to a masked height-grid solid (top over kept cells, walls, base)."""
+    layout, cell, h, kept = grid.layout, grid.cell, grid.heights, grid.cells
+    n_top = layout.top_nodes.size
+    # Any vertex is on the mesh: the nearest top vertex bounds the distance (and the ring search).
+    best, _ = cKDTree(vertices[:n_top]).query(points)
+    best = np.asarray(best, dtype=np.float64)
+    ny, nx = h.shape
+    ci = np.clip(np.floor(points[:, 1] / cell), 0, ny - 2).astype(np.int64)
+    cj = np.clip(np.floor(points[:, 0] / cell), 0, nx - 2).astype(np.int64)
+    todo = np.arange(points.shape[0])
+    for ring in range(0, max(ny, nx)):
+        # Every cell of this ring is at least (ring − 1) cells away horizontally.
+        todo = todo[best[todo] > max(ring - 1, 0) * cell]
+        if not todo.size:
+            break
+        for di in range(-ring, ring + 1):
+            for dj in range(-ring, ring + 1):
+                if max(abs(di), abs(dj)) != ring:
+                    continue
+                i, j = ci[todo] + di, cj[todo] + dj
+                p = points[todo]
+                inside = (i >= 0) & (i <= ny - 2) & (j >= 0) & (j <= nx - 2)
+                inside[inside] = kept[i[inside], j[inside]]
+                gap_x = np.maximum(np.maximum(j * cell - p[:, 0], p[:, 0] - (j + 1) * cell), 0.0)
+                gap_y = np.maximum(np.maximum(i * cell - p[:, 1], p[:, 1] - (i + 1) * cell), 0.0)
+                near = inside & (np.hypot(gap_x, gap_y) < best[todo])
+                if near.any():
+                    sel = todo[near]
+                    best[sel] = np.minimum(best[sel], _cell_distance(points[sel], i[near], j[near], h, cell))
+    # The base, over the kept cells, at |z| below a point inside the footprint; its outline (the
+    # walls' bottom edges) is measured with the walls.
+    px, py = points[:, 0], points[:, 1]
+    over = (px >= 0) & (py >= 0) & (px <= (nx - 1) * cell) & (py <= (ny - 1) * cell)
+    over[over] = kept[ci[over], cj[over]]
+    best = np.where(over, np.minimum(best, np.abs(points[:, 2])), best)
+    # Walls (their bottom edges bound the base outside the footprint): a wall stands on one outline
+    # edge, every point of which is within half a cell of the edge's midpoint, so only walls whose
+    # midpoint is within bound + half a cell horizontally are measured, exactly, per point.
+    n_edges = layout.bottom_nodes.size
+    start = layout.n_top_faces
+    first, second = faces[start : start + n_edges], faces[start + n_edges : start + 2 * n_edges]
+    mid = (vertices[first[:, 0], :2] + vertices[first[:, 2], :2]) / 2  # (a, a_low, b): a and b on top
+    # First the points with any outline node within bound + half a cell (most points have none).
+    node, _ = cKDTree(vertices[first[:, 0], :2]).query(points[:, :2])
+    close = np.flatnonzero(np.asarray(node) - cell / 2 < best)
+    lists = cKDTree(mid).query_ball_point(points[close, :2], r=best[close] + cell / 2)
+    counts = np.fromiter((len(x) for x in lists), dtype=np.int64, count=len(lists))
+    if counts.sum():
+        owner = np.repeat(close, counts)
+        edge = np.fromiter((e for x in lists for e in x), dtype=np.int64, count=int(counts.sum()))
+        p = points[owner]
+        d = np.minimum(
+            point_triangle_distance(p, vertices[first[edge]]), point_triangle_distance(p, vertices[second[edge]])
+        )
+        np.minimum.at(best, owner, d)
     return best
 
 

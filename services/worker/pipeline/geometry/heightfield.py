@@ -2,9 +2,9 @@
 
 Owns :func:`heightfield_layout` (faces and border loop of a grid closed by four walls and a
 flat base), :func:`masked_layout` (the same for any set of grid cells: walls along a concave
-outline, around holes too, and a base strip-triangulated between the outline's vertices) and
-:func:`heightfield_grid` (recognise the rectangular layout in a mesh, so the repair deviation can
-use the grid's locality).  A leaf: numpy only.
+outline, around holes too, and a base strip-triangulated between the outline's vertices), and
+:func:`heightfield_grid` / :func:`masked_grid` (recognise either layout in a mesh, so the repair
+deviation can use the grid's locality).  A leaf: numpy only.
 """
 
 from __future__ import annotations
@@ -15,7 +15,16 @@ import numpy as np
 
 from services.worker.pipeline.types import BoolArray, FloatArray, IntArray
 
-__all__ = ["HeightGrid", "MaskedLayout", "heightfield_grid", "heightfield_layout", "masked_layout", "pinch_points"]
+__all__ = [
+    "HeightGrid",
+    "MaskedGrid",
+    "MaskedLayout",
+    "heightfield_grid",
+    "heightfield_layout",
+    "masked_grid",
+    "masked_layout",
+    "pinch_points",
+]
 
 
 def heightfield_layout(ny: int, nx: int) -> tuple[IntArray, IntArray]:
@@ -224,3 +233,71 @@ def heightfield_grid(vertices: FloatArray, faces: IntArray) -> HeightGrid | None
         and centre[2] == 0.0
     )
     return HeightGrid(heights, cell) if ok else None
+
+
+@dataclass(frozen=True)
+class MaskedGrid:
+    """A mesh recognised as a masked height-grid solid (:func:`masked_layout` vertex order)."""
+
+    cells: BoolArray  # (ny - 1, nx - 1) kept cells
+    heights: FloatArray  # (ny, nx) top heights, NaN at nodes no kept cell touches
+    cell: float
+    layout: MaskedLayout
+
+
+def masked_grid(vertices: FloatArray, faces: IntArray) -> MaskedGrid | None:
+    """Recognise the exact :func:`masked_layout` solid in a mesh, else ``None``.
+
+    The top vertices are those above z = 0 (a print's base is at z = 0, its top above); their
+    faces give the kept cells, and the mesh must then equal the layout of those cells face for
+    face, with every vertex at its node (outline vertices at z = 0 under their top node).
+    """
+    n = vertices.shape[0]
+    if n < 8 or faces.shape[0] < 12:
+        return None
+    top = vertices[:, 2] > 0
+    k = int(np.argmin(top)) if not top.all() else n
+    if k < 4 or top[k:].any() or np.any(vertices[k:, 2] != 0.0):
+        return None
+    xy = vertices[:k, :2]
+    steps = np.diff(np.unique(xy[:, 0]))
+    if steps.size == 0:
+        return None
+    cell = float(steps.min())
+    if not cell > 0:
+        return None
+    ij = np.rint(xy / cell).astype(np.int64)  # (k, 2): column, row
+    scale = cell * max(int(ij.max()), 1)
+    if np.abs(xy - ij * cell).max() > 1e-9 * scale or ij.min() < 0:
+        return None
+    nx, ny = int(ij[:, 0].max()) + 1, int(ij[:, 1].max()) + 1
+    if nx < 2 or ny < 2:
+        return None
+    is_top_face: BoolArray = np.asarray((faces < k).all(axis=1), dtype=bool)
+    n_top_faces = int(np.argmin(is_top_face)) if not is_top_face.all() else faces.shape[0]
+    if n_top_faces % 2 or n_top_faces == 0 or is_top_face[n_top_faces:].any():
+        return None
+    first = faces[: n_top_faces // 2, 0]  # each cell's first triangle starts at its (i, j) node
+    cells = np.zeros((ny - 1, nx - 1), dtype=bool)
+    ci, cj = ij[first, 1], ij[first, 0]
+    if ci.max() > ny - 2 or cj.max() > nx - 2:
+        return None
+    cells[ci, cj] = True
+    try:
+        layout = masked_layout(cells)
+    except ValueError:
+        return None
+    if (
+        layout.top_nodes.size != k
+        or layout.faces.shape != faces.shape
+        or not np.array_equal(layout.faces, faces)
+        or not np.array_equal(ij[:, 1] * nx + ij[:, 0], layout.top_nodes)
+    ):
+        return None
+    bottom = vertices[k:, :2]
+    bi, bj = np.divmod(layout.bottom_nodes, nx)
+    if np.abs(bottom - np.column_stack([bj, bi]) * cell).max() > 1e-9 * scale:
+        return None
+    heights = np.full(ny * nx, np.nan)
+    heights[layout.top_nodes] = vertices[:k, 2]
+    return MaskedGrid(cells, heights.reshape(ny, nx), cell, layout)

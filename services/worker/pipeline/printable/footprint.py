@@ -25,7 +25,7 @@ from services.worker.pipeline.types import BoolArray
 from shared.errors import DegenerateGeometryError, RegionOutsideDataError
 from shared.schemas import Footprint
 
-__all__ = ["NodeBox", "footprint_cells", "region_box"]
+__all__ = ["NodeBox", "cell_nodes", "clean_cells", "footprint_cells", "region_box"]
 
 
 @dataclass(frozen=True)
@@ -113,7 +113,7 @@ def footprint_cells(
             nodes = _box_nodes(_best_rectangle(measured, params.footprint_min_measured), measured.shape)
         else:
             nodes = _best_disc(measured, params.footprint_min_measured)
-    cells = _clean_cells(nodes[:-1, :-1] & nodes[:-1, 1:] & nodes[1:, :-1] & nodes[1:, 1:])
+    cells = clean_cells(nodes[:-1, :-1] & nodes[:-1, 1:] & nodes[1:, :-1] & nodes[1:, 1:])
     if not cells.any():
         raise DegenerateGeometryError("the footprint covers no grid cell", footprint=mode.value, grid=[ny, nx])
     covered = cell_nodes(cells)
@@ -165,7 +165,8 @@ def _measured_nodes(measured: BoolArray, radius: int) -> BoolArray:
 
 
 def _largest_piece(mask: BoolArray) -> BoolArray:
-    labels, n = ndimage.label(mask)
+    """Keep the largest 8-connected piece, holes filled (pieces meeting at a corner count as one: bridged later)."""
+    labels, n = ndimage.label(mask, structure=np.ones((3, 3), dtype=bool))
     if n == 0:
         return np.asarray(mask, dtype=bool)
     sizes = np.bincount(labels.ravel())
@@ -173,8 +174,8 @@ def _largest_piece(mask: BoolArray) -> BoolArray:
     return np.asarray(ndimage.binary_fill_holes(labels == int(np.argmax(sizes))), dtype=bool)
 
 
-def _clean_cells(cells: BoolArray) -> BoolArray:
-    """Largest 4-connected piece, holes filled, corner-only contacts bridged (repeat until stable).
+def clean_cells(cells: BoolArray) -> BoolArray:
+    """Largest piece, holes filled, corner-only contacts bridged (repeat until stable).
 
     A pinch (two kept cells meeting at a corner, the other two dropped) is bridged by keeping one
     dropped cell, the north one of the pair; bridging can close a hole, so the loop repeats.
