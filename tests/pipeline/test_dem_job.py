@@ -36,7 +36,8 @@ def test_a_dem_job_writes_the_print_its_files_and_a_report_with_sigma(tmp_path):
     ctx = RunContext(JobOptions(vertical_exaggeration=2.0), tmp_path, progress=lambda s, f: stages.append((s, f)))
     report = dem_job.print_dem_job(
         _fused_like_dem(), ctx, source={"mission": "m2020", "sol": 395},
-        extra_sections={"mosaic": {"pairs": 2, "overlap_disagreement_m": {"median": 0.02}}},
+        extra_sections={"mosaic": {"pairs": [], "frame": "rover(site=17,drive=1064)", "cell_m": 0.05,
+                                   "dem_shape": [90, 120], "scale_mm_per_m": 20.0}},
     )  # fmt: skip
     assert [s for s, _ in stages] == ["printable", "export", "metrics", "preview", "done"]
     assert sorted(report.artifacts) == sorted(
@@ -44,7 +45,7 @@ def test_a_dem_job_writes_the_print_its_files_and_a_report_with_sigma(tmp_path):
          "preview.png"]
     )  # fmt: skip
     written = json.loads((tmp_path / "metrics.json").read_text())
-    assert written["mosaic"]["pairs"] == 2 and written["credit"]
+    assert written["mosaic"]["dem_shape"] == [90, 120] and written["credit"]
     assert "stereo" not in written and "completion" not in written
     printed = written["printable"]
     assert printed["watertight"] and printed["footprint"] == "measured"
