@@ -88,7 +88,7 @@ def dem_header(dem: Dem, footprint: str, exaggeration: float, source: dict[str, 
     """OBJ / 3MF header lines of a DEM print: units, the DEM's grid and frame, provenance."""
     lines = [
         "marsprint terrain model (units: millimetres)",
-        f"printed from a DEM: {dem.shape[1]}x{dem.shape[0]} cells of {dem.cell_m:g} m, frame {dem.frame}; "
+        f"printed from a DEM: {dem.shape[1]}x{dem.shape[0]} cells of {dem.cell_m:.4g} m, frame {dem.frame}; "
         f"footprint={footprint} vertical_exaggeration={exaggeration}",
         "vertex colours: observed = measured; inferred = filled in (approximation)",
     ]
@@ -102,4 +102,4 @@ def dem_header(dem: Dem, footprint: str, exaggeration: float, source: dict[str, 
 
 def _title(dem: Dem, footprint: str, source: dict[str, Any] | None) -> str:
     where = f"sol {source['sol']} · " if source is not None and "sol" in source else ""
-    return f"{where}DEM {dem.cell_m:g} m → footprint {footprint}"
+    return f"{where}DEM {dem.cell_m * 100:.3g} cm cells → footprint {footprint}"

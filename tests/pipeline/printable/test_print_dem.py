@@ -138,3 +138,18 @@ def test_a_region_crops_the_dem_in_its_frame_and_one_outside_is_refused():
         print_dem(dem, PARAMS, footprint="region", region=Region(e_min=0.0, e_max=10.0, n_min=0.0, n_max=10.0))
     with pytest.raises(InputError, match="region"):
         print_dem(dem, PARAMS, footprint="region")
+
+
+def test_the_larger_of_two_pieces_is_printed_at_the_full_print_resolution():
+    h, w = 400, 1000  # 1 cm cells: two 4 m × 4 m pieces, 2 m apart (two pairs that do not overlap)
+    height = np.full((h, w), np.nan)
+    height[:, :400] = 0.0
+    height[50:350, 600:900] = 0.1
+    measured = np.isfinite(height)
+    dem = Dem(height, np.full((h, w), 0.01), measured.astype(np.int32), measured, np.zeros(2), 0.01, "camera")
+    result = print_dem(dem, PARAMS, footprint="measured")
+    report = result.report
+    assert_printable(report)
+    # The data span 10 m (k = 4 to fit 320 cells); the printed piece, 4 m, is gridded again (k = 2).
+    assert report["dem_decimation"] == 2 and report["footprint_m"] == pytest.approx([3.98, 3.98], abs=0.03)
+    assert max(report["grid_shape"]) > 0.6 * PARAMS.solid_grid_cells

@@ -14,7 +14,7 @@ import numpy as np
 
 from services.worker.pipeline.geometry.dem import Dem
 from services.worker.pipeline.params import PrintParams
-from services.worker.pipeline.printable.footprint import NodeBox, region_box
+from services.worker.pipeline.printable.footprint import NodeBox, footprint_cells, region_box
 from services.worker.pipeline.printable.masked import GroundGrid, grid_print
 from services.worker.pipeline.printable.verdict import PrintableResult, require_printable
 from shared.errors import DegenerateGeometryError, RegionOutsideDataError
@@ -82,21 +82,43 @@ def dem_route(
     else:
         rows, cols = np.nonzero(np.isfinite(height))
         box = NodeBox(int(rows.min()), int(rows.max()), int(cols.min()), int(cols.max()))
-    sub = np.s_[box.r0 : box.r1 + 1, box.c0 : box.c1 + 1]
-    height, measured, sigma = height[sub], measured[sub], sigma[sub]
-    origin = origin + dem.cell_m * np.array([box.c0, box.r0])
-    k = max(1, int(np.ceil((max(height.shape) - 1) / params.solid_grid_cells)))
-    if k > 1:
-        height, measured, sigma = _block_mean(height, measured, sigma, k)
-        # Block (0, 0) averages cells 0..k-1: its centre is (k - 1) / 2 cells on.
-        origin = origin + dem.cell_m * (k - 1) / 2.0
-    cell = dem.cell_m * k
-    if min(height.shape) < 2:
-        raise DegenerateGeometryError("the DEM's data is too narrow for a height grid", shape=list(height.shape))
-    grid = GroundGrid(height, measured, sigma, origin, cell)
+    grid, k = _decimated(height, measured, sigma, origin, dem.cell_m, box, params)
+    if footprint is not Footprint.region and k > 1:
+        # The footprint may cover a part of the data only (one of two pieces, a disc): grid that
+        # part again, so the print keeps solid_grid_cells cells along its own longest side.
+        cells, _ = footprint_cells(grid.measured, np.isfinite(grid.heights), footprint, params)
+        rows, cols = np.nonzero(cells)
+        part = NodeBox(
+            box.r0 + int(rows.min()) * k, min(box.r0 + (int(rows.max()) + 2) * k - 1, box.r1),
+            box.c0 + int(cols.min()) * k, min(box.c0 + (int(cols.max()) + 2) * k - 1, box.c1),
+        )  # fmt: skip
+        if max(part.r1 - part.r0, part.c1 - part.c0) < _REGRID_BELOW * max(box.r1 - box.r0, box.c1 - box.c0):
+            grid, k = _decimated(height, measured, sigma, origin, dem.cell_m, part, params)
     result = grid_print(grid, footprint, params, size, base, exaggeration, region=bounds)
-    result.report.update(dem_cell_m=cell, dem_decimation=k, frame=dem.frame)
+    result.report.update(dem_cell_m=grid.cell, dem_decimation=k, frame=dem.frame)
     return require_printable(result, PrintMode.solid)
+
+
+#: Grid the footprint again when it spans less than this share of the data's longest side.
+_REGRID_BELOW = 0.9
+
+
+def _decimated(
+    height: np.ndarray, measured: np.ndarray, sigma: np.ndarray, origin: np.ndarray, cell_m: float, box: NodeBox,
+    params: PrintParams,
+) -> tuple[GroundGrid, int]:
+    """Grid the DEM's cells in ``box``, in k × k block means so at most ``solid_grid_cells`` span its longest side."""
+    sub = np.s_[box.r0 : box.r1 + 1, box.c0 : box.c1 + 1]
+    h, m, s = height[sub], measured[sub], sigma[sub]
+    lo = origin + cell_m * np.array([box.c0, box.r0])
+    k = max(1, int(np.ceil((max(h.shape) - 1) / params.solid_grid_cells)))
+    if k > 1:
+        h, m, s = _block_mean(h, m, s, k)
+        # Block (0, 0) averages cells 0..k-1: its centre is (k - 1) / 2 cells on.
+        lo = lo + cell_m * (k - 1) / 2.0
+    if min(h.shape) < 2:
+        raise DegenerateGeometryError("the DEM's data is too narrow for a height grid", shape=list(h.shape))
+    return GroundGrid(h, m, s, lo, cell_m * k), k
 
 
 def _bounds(dem: Dem) -> list[float]:
