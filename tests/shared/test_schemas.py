@@ -107,3 +107,22 @@ def test_metrics_report_round_trips_and_leaves_out_what_does_not_apply() -> None
     data = report.to_json()
     assert "source" not in data and "ground_truth" not in data and data["printable"]["print_mode"] == "solid"
     assert MetricsReport.model_validate(data) == report
+
+
+def test_footprint_defaults_to_measured_and_a_region_goes_with_footprint_region_only():
+    from shared.schemas import Footprint, Region
+
+    assert JobOptions().footprint is Footprint.measured and JobOptions().region is None
+    bounds = {"e_min": -4.0, "e_max": 4.0, "n_min": 1.0, "n_max": 9.0}
+    options = JobOptions(footprint="region", region=bounds)
+    assert options.region == Region(**bounds)
+    for bad in (
+        {"footprint": "region"},  # no region
+        {"region": bounds},  # a region without footprint=region
+        {"footprint": "region", "region": {**bounds, "e_max": -4.0}},  # empty
+        {"footprint": "region", "region": {**bounds, "n_min": float("nan")}},  # not finite
+        {"footprint": "region", "region": {"e_min": 0.0, "e_max": 1.0, "n_min": 0.0}},  # missing bound
+        {"footprint": "hexagon"},
+    ):
+        with pytest.raises(ValidationError):
+            JobOptions.model_validate(bad)
