@@ -7,13 +7,10 @@ import sys
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from pydantic import ValidationError
-
 from services.worker.cli.common import output_dir, stderr_progress
 from services.worker.cli.options import add_job_options, learned_from_args, options_from_args
 from shared.config import Settings, get_settings
-from shared.errors import InputError, validation_problems
-from shared.schemas import Footprint, JobOptions
+from shared.errors import InputError
 
 if TYPE_CHECKING:
     from services.worker.pipeline.run import RunInput
@@ -43,34 +40,7 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     p.add_argument("--pair-dir", action="append", default=[], type=Path, help="a directory holding one pair")
     p.add_argument("-o", "--out", required=True, type=Path, help="output directory")
     add_job_options(p)
-    fields = JobOptions.model_fields
-    if "--footprint" not in p._option_string_actions:  # unless the shared job options gained it
-        p.add_argument(
-            "--footprint",
-            choices=[f.value for f in Footprint],
-            default=None,
-            help=(fields["footprint"].description or "").replace("%", "%%"),
-        )
-    if "--region" not in p._option_string_actions:
-        p.add_argument(
-            "--region", nargs=4, type=float, default=None, metavar=("E_MIN", "E_MAX", "N_MIN", "N_MAX"),
-            help=(fields["region"].description or "").replace("%", "%%"),
-        )  # fmt: skip
     p.set_defaults(func=_run)
-
-
-def _with_print_region(options: JobOptions, args: argparse.Namespace) -> JobOptions:
-    """Return the options with ``--footprint`` and ``--region`` applied (InputError naming a bad value)."""
-    given = {name: getattr(options, name) for name in options.model_fields_set}
-    if getattr(args, "footprint", None) is not None:
-        given["footprint"] = args.footprint
-    if getattr(args, "region", None) is not None:
-        given["region"] = dict(zip(("e_min", "e_max", "n_min", "n_max"), args.region, strict=True))
-        given.setdefault("footprint", Footprint.region)
-    try:
-        return JobOptions.model_validate(given)
-    except ValidationError as exc:
-        raise InputError(f"invalid job options: {'; '.join(validation_problems(exc.errors(), 'options'))}") from None
 
 
 def _find(directory: Path, patterns: tuple[str, ...], eye: str) -> Path | None:
@@ -116,7 +86,7 @@ def _run(args: argparse.Namespace) -> int:
     if not args.pair and not args.pair_dir:
         raise InputError("give at least one --pair LEFT RIGHT LEFT_MODEL RIGHT_MODEL or --pair-dir DIR")
     settings = get_settings()
-    options = _with_print_region(options_from_args(args), args)
+    options = options_from_args(args)
     out = output_dir(args.out)
     jobs = []
     for index, (left, right, left_model, right_model) in enumerate(args.pair):
