@@ -45,7 +45,8 @@ class MosaicParams(BaseModel):
     min_cell_samples: int = Field(
         3,
         description="A cell with ≥ 3 samples checks itself (a weighted median and a spread need three); "
-        "fewer are checked against their neighbours.",
+        "fewer are checked against their neighbours, coarse levels need 3, and the DEM cell grows (×1.25) from "
+        "the print resolution until the median occupied cell holds 3.",
     )
     coarse_levels: int = Field(
         4,

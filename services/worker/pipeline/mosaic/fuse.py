@@ -24,6 +24,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import numpy.typing as npt
+from scipy import ndimage
 
 from services.worker.pipeline.geometry.dem import Dem, FramePoints
 from services.worker.pipeline.mosaic.fill import fill_holes
@@ -210,8 +211,6 @@ def fuse(pairs: Sequence[FramePoints], params: MosaicParams, *, print_size_mm: f
     sigma = np.sqrt(sigma**2 + (slope * cell) ** 2 / 6.0 / np.maximum(count, 1))
     measured &= sigma * scale <= params.measured_sigma_mm
     i, j = np.divmod(flat, shape[1])
-    from scipy import ndimage
-
     # How far (cells) each cell is from a cell holding any sample: a coarse level fills no farther.
     gap = ndimage.distance_transform_edt(np.bincount(flat, minlength=shape[0] * shape[1]).reshape(shape) == 0)
     for level in range(1, params.coarse_levels + 1):

@@ -12,6 +12,8 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass, replace
 from typing import TYPE_CHECKING, Any
 
+import numpy as np
+
 from services.worker.pipeline.geometry.dem import Dem, FramePoints
 from services.worker.pipeline.mosaic.fuse import fuse
 from services.worker.pipeline.mosaic.overlap import overlap_disagreement, top_statistics
@@ -52,8 +54,6 @@ def mosaic_section(
     -------
     MosaicReport
     """
-    import numpy as np
-
     params = ctx.params.mosaic
     finite = np.isfinite(dem.height)
     e, n = dem.cell_centres()

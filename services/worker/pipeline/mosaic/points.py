@@ -15,6 +15,7 @@ import numpy as np
 from services.worker.pipeline import inputs, pointcloud, stereo
 from services.worker.pipeline.geometry.dem import FramePoints
 from services.worker.pipeline.mosaic.frames import CAMERA_FRAME, camera_to_rover_enu, rover_frame_name
+from services.worker.pipeline.params import PipelineParams
 from services.worker.pipeline.params_mosaic import MosaicParams
 from services.worker.pipeline.types import BoolArray, FloatArray
 from shared.errors import CancelledError, InputError, NoValidDepthError
@@ -174,7 +175,7 @@ def _colours(image: np.ndarray, shape: tuple[int, ...]) -> np.ndarray:
 
 
 def _camera_ground(
-    points_cam: FloatArray, grid_keep: BoolArray, up: np.ndarray | None, params: Any
+    points_cam: FloatArray, grid_keep: BoolArray, up: np.ndarray | None, params: PipelineParams
 ) -> tuple[FloatArray, FloatArray]:
     """Points and camera centre in the camera's robust ground frame (the printable stage's own)."""
     from services.worker.pipeline.geometry.transform import apply_transform
