@@ -180,7 +180,8 @@ class PrintableReport(BaseModel):
     repair_deviation: RepairDeviation = _f("How far the solid moved the measured geometry.")
     footprint: str | None = _f("Solid route: the footprint printed (measured, rectangle, disc, bbox, region).",
                                default=None)  # fmt: skip
-    measured_fraction: float | None = _f("DEM prints: area fraction of the terrain top that is measured.", default=None)
+    measured_fraction: float | None = _f("Area fraction of the terrain top that is measured (1 − inferred).",
+                                         default=None)  # fmt: skip
     sigma_top_mm: dict[str, float | None] | None = _f(
         "DEM prints: height sigma of the top at print scale, mm ({mean, p95}).", default=None
     )

@@ -157,6 +157,7 @@ def measure(
         },
         "notes": [INFERRED_NOTE] + ([ASSUMED_CALIBRATION_NOTE] if out.calibration_assumed else []),
     }
+    sections["printable"]["measured_fraction"] = 1.0 - sections["printable"]["inferred_fraction"]
     if job.source is not None:
         sections["source"] = job.source
         sections["credit"] = NASA_CREDIT
