@@ -82,7 +82,10 @@ def render_preview(
     if mesh.n_faces == 0:
         raise DegenerateGeometryError("cannot render a mesh without faces", vertices=mesh.n_vertices)
     image, px_per_mm = _render(mesh, width, height)
-    canvas = Image.fromarray(np.rint(np.clip(image, 0.0, 1.0) * 255.0).astype(np.uint8), mode="RGB")
+    # In place: the same float32 operations as rint(clip(image) · 255), without three copies.
+    np.clip(image, 0.0, 1.0, out=image)
+    image *= 255.0
+    canvas = Image.fromarray(np.rint(image, out=image).astype(np.uint8), mode="RGB")
     draw = ImageDraw.Draw(canvas)
     # Type sizes as the earlier matplotlib layout: points at 100 dpi.
     font_px = max(8.0, height / 64) * _PX_PER_PT
@@ -171,7 +174,8 @@ def _render(mesh: Mesh, width: int, height: int) -> tuple[FloatArray, float]:
     bottom_rgb = np.array([0.23, 0.25, 0.29], dtype=np.float32)
     image = np.broadcast_to(top_rgb + (bottom_rgb - top_rgb) * rows, (h, w, 3)).copy()
     image.reshape(-1, 3)[np.flatnonzero(covered)] = np.clip(shaded, 0.0, 1.0)
-    image = image.reshape(height, ss, width, ss, 3).mean(axis=(1, 3))
+    if ss > 1:
+        image = image.reshape(height, ss, width, ss, 3).mean(axis=(1, 3))
     return image, float(px / ss)
 
 

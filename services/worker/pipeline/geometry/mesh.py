@@ -1,12 +1,15 @@
 """Triangle-mesh geometry shared by stages and metrics: areas, signed volume, components.
 
 Owns face connectivity (:func:`face_components`, :func:`component_summary`,
-:func:`largest_component`, :func:`edge_topology`) and the triangle integrals that the routes, the preview, the
-exporters and the metrics share (:func:`triangle_normals`, :func:`triangle_areas`,
-:func:`signed_volume`, :func:`terrain_inferred_fraction`).  A leaf: numpy and scipy only.
+:func:`largest_component`), edge topology (:func:`edge_report`, :func:`edge_topology`) and the
+triangle integrals that the routes, the preview, the exporters and the metrics share
+(:func:`triangle_normals`, :func:`triangle_areas`, :func:`signed_volume`,
+:func:`terrain_inferred_fraction`).  A leaf: numpy and scipy only.
 """
 
 from __future__ import annotations
+
+from typing import NamedTuple
 
 import numpy as np
 from scipy import sparse
@@ -18,6 +21,8 @@ from shared.errors import DegenerateGeometryError
 
 __all__ = [
     "component_summary",
+    "EdgeReport",
+    "edge_report",
     "edge_topology",
     "face_components",
     "largest_component",
@@ -75,8 +80,8 @@ def signed_volume(vertices: FloatArray, faces: IntArray) -> float:
     volume : float
         Cubic units of ``vertices``; meaningful for a closed mesh.
     """
-    tri = vertices[faces]
-    return float(np.einsum("ij,ij->i", tri[:, 0], np.cross(tri[:, 1], tri[:, 2])).sum() / 6.0)
+    a, b, c = vertices[faces[:, 0]], vertices[faces[:, 1]], vertices[faces[:, 2]]
+    return float(np.einsum("ij,ij->i", a, np.cross(b, c)).sum() / 6.0)
 
 
 def face_components(faces: IntArray, n_vertices: int) -> IntArray:
@@ -95,16 +100,21 @@ def face_components(faces: IntArray, n_vertices: int) -> IntArray:
     if faces.size == 0:
         return np.zeros(0, dtype=np.int64)
     check_shape(faces, ("F", 3), "faces")
-    n_faces = faces.shape[0]
-    # Bipartite face–vertex graph: two faces are connected through any shared vertex.
-    rows = np.repeat(np.arange(n_faces), 3)
+    # Vertex graph with two edges per face (enough to join its three corners): faces sharing
+    # a vertex share its component.  Half the nodes and two thirds of the entries of the
+    # face–vertex graph; unreferenced vertices are singletons no face reads.
+    n = max(int(n_vertices), int(faces.max()) + 1)
     graph = sparse.coo_matrix(
-        (np.ones(rows.size, dtype=np.int8), (rows, n_faces + faces.reshape(-1))),
-        shape=(n_faces + n_vertices, n_faces + n_vertices),
+        (np.ones(2 * faces.shape[0], dtype=np.int8), (faces[:, :2].reshape(-1), faces[:, 1:].reshape(-1))),
+        shape=(n, n),
     )
     _, labels = csgraph.connected_components(graph, directed=False)
-    _, face_labels = np.unique(labels[:n_faces], return_inverse=True)
-    return face_labels.reshape(-1).astype(np.int64)
+    # Number the components in order of their first face, so ties break by face order.
+    _, first, inverse = np.unique(labels[faces[:, 0]], return_index=True, return_inverse=True)
+    rank = np.empty(first.size, dtype=np.int64)
+    rank[np.argsort(first)] = np.arange(first.size)
+    face_labels: IntArray = rank[inverse.reshape(-1)]
+    return face_labels
 
 
 def component_summary(faces: IntArray, n_vertices: int) -> tuple[int, float]:
@@ -129,6 +139,15 @@ def component_summary(faces: IntArray, n_vertices: int) -> tuple[int, float]:
     return int(counts.size), float(counts.max() / labels.size)
 
 
+class EdgeReport(NamedTuple):
+    """What one sort of a mesh's edges says about it (see :func:`edge_report`)."""
+
+    closed: bool
+    winding_consistent: bool
+    euler_number: int
+    halfedges_paired: bool
+
+
 def edge_topology(faces: IntArray, n_vertices: int) -> tuple[bool, bool, int]:
     """Closedness, winding and Euler number of a triangle mesh from its edges.
 
@@ -150,25 +169,64 @@ def edge_topology(faces: IntArray, n_vertices: int) -> tuple[bool, bool, int]:
     euler_number : int
         Referenced vertices − unique edges + faces.
     """
+    report = edge_report(faces, n_vertices)
+    return report.closed, report.winding_consistent, report.euler_number
+
+
+def edge_report(faces: IntArray, n_vertices: int) -> EdgeReport:
+    """Edge topology of a triangle mesh: :func:`edge_topology` plus manifold3d's halfedge pairing.
+
+    One sort of the directed edges, each packed as ``(undirected key) · 2 + direction`` in an
+    int64, answers every question: the runs of equal undirected keys are the edges, their
+    lengths the faces sharing each, the direction bits how those faces run along it.
+
+    Parameters
+    ----------
+    faces : (m, 3) int64
+        Indices below ``max(n_vertices, faces.max() + 1)`` < 2³¹.
+    n_vertices : int
+
+    Returns
+    -------
+    EdgeReport
+        ``closed``, ``winding_consistent``, ``euler_number`` as :func:`edge_topology`;
+        ``halfedges_paired``: every edge between two distinct vertices is run as often in one
+        direction as in the other, the condition under which manifold3d pairs every halfedge
+        (its ``NotManifold`` test; ``True`` for no faces, as manifold3d's empty mesh).
+    """
     if faces.size == 0:
-        return False, False, 0
+        return EdgeReport(False, False, 0, True)
     check_shape(faces, ("m", 3), "faces")
-    directed = faces[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2).astype(np.int64)
-    ordered = np.sort(directed, axis=1)
-    key = ordered[:, 0] * max(int(n_vertices), int(faces.max()) + 1) + ordered[:, 1]
-    order = np.argsort(key, kind="stable")
-    sorted_key = key[order]
-    starts = np.flatnonzero(np.r_[True, sorted_key[1:] != sorted_key[:-1]])
-    counts = np.diff(np.r_[starts, sorted_key.size])
-    pairs = starts[counts == 2]
-    first, second = directed[order[pairs]], directed[order[pairs + 1]]
-    referenced = np.zeros(max(int(n_vertices), int(faces.max()) + 1), dtype=bool)
-    referenced[faces.ravel()] = True
-    return (
-        bool((counts == 2).all()),
-        bool((first[:, 1] == second[:, 0]).all()),
-        int(referenced[:n_vertices].sum()) - int(starts.size) + int(faces.shape[0]),
-    )
+    faces = faces.astype(np.int64, copy=False)
+    start = faces.reshape(-1)
+    end = np.roll(faces, -1, axis=1).reshape(-1)
+    n = max(int(n_vertices), int(faces.max()) + 1)
+    key = np.minimum(start, end)
+    key *= n
+    key += np.maximum(start, end)
+    key <<= 1
+    key += start > end
+    key.sort()
+    edge = key >> 1
+    new_edge = np.empty(edge.size, dtype=bool)
+    new_edge[0] = True
+    np.not_equal(edge[1:], edge[:-1], out=new_edge[1:])
+    starts = np.flatnonzero(new_edge)
+    counts = np.diff(starts, append=edge.size)
+    backward = np.add.reduceat(key & 1, starts)
+    # A run of two winds oppositely when its direction bits differ.  Only a degenerate face
+    # (a repeated index) has self-edges (a, a): they read the same either way (trimesh counts
+    # them consistent) and manifold3d drops them from the pairing.
+    opposite = backward[counts == 2] == 1
+    balanced = 2 * backward == counts
+    if (start == end).any():
+        self_edge = edge[starts] // n == edge[starts] % n
+        opposite |= self_edge[counts == 2]
+        balanced |= self_edge
+    referenced = np.zeros(n, dtype=bool)
+    referenced[start] = True
+    euler = int(np.count_nonzero(referenced[:n_vertices])) - int(starts.size) + int(faces.shape[0])
+    return EdgeReport(bool((counts == 2).all()), bool(opposite.all()), euler, bool(balanced.all()))
 
 
 def largest_component(vertices: FloatArray, faces: IntArray) -> tuple[FloatArray, IntArray]:

@@ -89,35 +89,73 @@ def _covering_pairs(
     """Yield, in chunks, every (triangle, node) pair with the node inside the triangle's projection.
 
     Each chunk is ``(owner, node, l1, l2)``: triangle index, flat node index (row-major) and the
-    node's barycentric weights of the triangle's second and third corners.
+    node's barycentric weights of the triangle's second and third corners.  Pairs come triangle
+    by triangle, each triangle's nodes row by row.
     """
     ny, nx = shape
-    xy = (points[:, :2] - origin) / cell  # (n, 2) in node units
-    txy = xy[faces]  # (m, 3, 2)
-    lo = np.ceil(txy.min(axis=1) - 1e-9).astype(np.int64)  # (m, 2)
-    hi = np.floor(txy.max(axis=1) + 1e-9).astype(np.int64)
-    np.clip(lo, 0, [nx, ny], out=lo)
-    np.clip(hi, -1, [nx - 1, ny - 1], out=hi)
-    cols = np.maximum(hi[:, 0] - lo[:, 0] + 1, 0)
-    counts = cols * np.maximum(hi[:, 1] - lo[:, 1] + 1, 0)
+    # Node units, one coordinate at a time (contiguous gathers; the same operations as on
+    # (n, 2) rows, so the same bits).
+    x = (points[:, 0] - origin[0]) / cell
+    y = (points[:, 1] - origin[1]) / cell
+    corners = np.ascontiguousarray(faces.T)
+    x0, x1, x2 = x[corners[0]], x[corners[1]], x[corners[2]]
+    y0, y1, y2 = y[corners[0]], y[corners[1]], y[corners[2]]
+    lo_x = np.ceil(np.minimum(np.minimum(x0, x1), x2) - 1e-9).astype(np.int64)
+    lo_y = np.ceil(np.minimum(np.minimum(y0, y1), y2) - 1e-9).astype(np.int64)
+    hi_x = np.floor(np.maximum(np.maximum(x0, x1), x2) + 1e-9).astype(np.int64)
+    hi_y = np.floor(np.maximum(np.maximum(y0, y1), y2) + 1e-9).astype(np.int64)
+    np.clip(lo_x, 0, nx, out=lo_x)
+    np.clip(lo_y, 0, ny, out=lo_y)
+    np.clip(hi_x, -1, nx - 1, out=hi_x)
+    np.clip(hi_y, -1, ny - 1, out=hi_y)
+    cols = np.maximum(hi_x - lo_x + 1, 0)
+    rows = np.maximum(hi_y - lo_y + 1, 0)
+    # Most triangles of a fine mesh on a coarser grid cover no node: drop them before any
+    # per-pair work.
+    active = np.flatnonzero((cols > 0) & (rows > 0))
+    cols, rows, lo_x, lo_y = cols[active], rows[active], lo_x[active], lo_y[active]
     # Per-triangle constants of the barycentric solve; a zero determinant gives NaN weights,
     # which every inside test rejects.
-    ax, ay = txy[:, 0, 0], txy[:, 0, 1]
-    e1x, e1y = txy[:, 1, 0] - ax, txy[:, 1, 1] - ay
-    e2x, e2y = txy[:, 2, 0] - ax, txy[:, 2, 1] - ay
+    ax, ay = x0[active], y0[active]
+    e1x, e1y = x1[active] - ax, y1[active] - ay
+    e2x, e2y = x2[active] - ax, y2[active] - ay
     with np.errstate(divide="ignore", invalid="ignore"):
         det = e1x * e2y - e1y * e2x
         inv = np.where(np.abs(det) > 1e-12, 1.0 / det, np.nan)
-    for owner, local in expand_counts(counts):
-        c = cols[owner]
-        jj = lo[owner, 0] + local % c
-        ii = lo[owner, 1] + local // c
+    for first, stop in _chunks(cols * rows):
+        # Two expansions instead of one with a division: triangles into their rows, rows into
+        # their nodes (the same pairs in the same order).
+        tri_rows = rows[first:stop]
+        row_owner = np.repeat(np.arange(first, stop), tri_rows)
+        ii_row = lo_y[row_owner] + _ramp(tri_rows)
+        row_cols = cols[row_owner]
+        owner = np.repeat(row_owner, row_cols)
+        jj = np.repeat(lo_x[row_owner], row_cols) + _ramp(row_cols)
+        ii = np.repeat(ii_row, row_cols)
         px, py = jj - ax[owner], ii - ay[owner]
         k = inv[owner]
         l1 = (px * e2y[owner] - py * e2x[owner]) * k
         l2 = (e1x[owner] * py - e1y[owner] * px) * k
         inside = (l1 >= -1e-9) & (l2 >= -1e-9) & (l1 + l2 <= 1.0 + 1e-9)
-        yield owner[inside], ii[inside] * nx + jj[inside], l1[inside], l2[inside]
+        yield active[owner[inside]], ii[inside] * nx + jj[inside], l1[inside], l2[inside]
+
+
+def _ramp(counts: IntArray) -> IntArray:
+    """``0 .. counts[k] − 1`` for each k, concatenated."""
+    starts = np.cumsum(counts) - counts
+    ramp: IntArray = np.arange(int(counts.sum())) - np.repeat(starts, counts)
+    return ramp
+
+
+def _chunks(counts: IntArray) -> Iterator[tuple[int, int]]:
+    """Owner ranges ``[first, stop)`` holding at most ``_CHUNK`` items each (at least one owner)."""
+    ends = np.cumsum(counts)
+    first = 0
+    while first < counts.size:
+        base = int(ends[first - 1]) if first else 0
+        stop = max(int(np.searchsorted(ends, base + _CHUNK, side="right")), first + 1)
+        yield first, stop
+        first = stop
 
 
 def expand_counts(counts: IntArray) -> Iterator[tuple[IntArray, IntArray]]:

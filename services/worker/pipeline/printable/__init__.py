@@ -13,7 +13,7 @@ millimetres.  The study's camera frame (x right, y up, z forward) is left-handed
 camera → print transform is a rotation composed with a reflection (``det < 0``): the print is the
 terrain with its true handedness.
 
-Both routes end in :func:`check_printable` (two faces per edge *and* manifold3d) and raise
+Both routes end in :func:`check_printable` (two faces per edge *and* a valid manifold) and raise
 :class:`~shared.errors.NotPrintableError` rather than return a broken print.
 
 This package owns :func:`make_printable`, the stage's entry point (option checks, route

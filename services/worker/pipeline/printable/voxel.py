@@ -65,7 +65,7 @@ def voxel_route(
     out_vertices = (mc_vertices - lo) * scale
     out_observed = _nearest_flags(apply_transform(transform, vertices), observed, out_vertices)
     out = Mesh(out_vertices, mc_faces, out_observed, meta={"units": "mm", "route": "voxel"})
-    report = check_printable(out_vertices, mc_faces)
+    report = check_printable(out_vertices, mc_faces, confirm=True)  # marching cubes: ask manifold3d too
     report.update(
         route="voxel",
         voxel_resolution=resolution,
