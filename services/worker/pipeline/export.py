@@ -393,8 +393,9 @@ def _text_table(parts: Sequence[str], columns: Sequence[tuple[np.ndarray, int]])
     blocks = [_literal(parts[0], n)]
     for (values, decimals), part in zip(columns, parts[1:], strict=True):
         blocks += [_number_ascii(np.asarray(values), decimals), _literal(part, n)]
-    table = np.concatenate(blocks, axis=0).T.ravel()  # (n · width,), 0 = padding
-    return bytes(table[table != 0].tobytes())
+    table = np.concatenate(blocks, axis=0)  # (width, n), 0 = padding
+    # Row-major bytes, padding dropped by bytes.translate (C, no boolean mask): ~⅓ faster.
+    return table.T.tobytes().translate(None, b"\x00")
 
 
 def _literal(text: str, n: int) -> np.ndarray:

@@ -190,36 +190,41 @@ def point_triangle_distance(p: FloatArray, tri: FloatArray) -> FloatArray:
     ab, ac, ap = b - a, c - a, p - a
     d1 = np.einsum("ij,ij->i", ab, ap)
     d2 = np.einsum("ij,ij->i", ac, ap)
-    bp = p - b
-    d3 = np.einsum("ij,ij->i", ab, bp)
-    d4 = np.einsum("ij,ij->i", ac, bp)
-    cp = p - c
-    d5 = np.einsum("ij,ij->i", ab, cp)
-    d6 = np.einsum("ij,ij->i", ac, cp)
+    # Ericson's d3..d6 (ab·bp, ac·bp, ab·cp, ac·cp) from d1, d2 and the triangle's own products:
+    # bp = ap − ab and cp = ap − ac, so no per-point corner differences are formed.
+    ab_ab = np.einsum("ij,ij->i", ab, ab)
+    ab_ac = np.einsum("ij,ij->i", ab, ac)
+    ac_ac = np.einsum("ij,ij->i", ac, ac)
+    d3, d4 = d1 - ab_ab, d2 - ab_ac
+    d5, d6 = d1 - ab_ac, d2 - ac_ac
     va = d3 * d6 - d5 * d4
     vb = d5 * d2 - d1 * d6
     vc = d1 * d4 - d3 * d2
     with np.errstate(divide="ignore", invalid="ignore"):
-        # Interior first, then Ericson's region tests in reverse order, so the first that holds wins.
+        # The closest point is a + v·ab + w·ac: interior first, then Ericson's region tests in
+        # reverse order, so the first that holds wins (scalar (v, w) per region, one point at the end).
         denom = va + vb + vc
         v = vb / denom
         w = vc / denom
-        closest = a + ab * v[:, None] + ac * w[:, None]
-        bc_region = (va <= 0) & (d4 - d3 >= 0) & (d5 - d6 >= 0)
+        region = (va <= 0) & (d4 - d3 >= 0) & (d5 - d6 >= 0)  # edge bc
         t = (d4 - d3) / ((d4 - d3) + (d5 - d6))
-        closest = np.where(bc_region[:, None], b + (c - b) * t[:, None], closest)
-        ac_region = (vb <= 0) & (d2 >= 0) & (d6 <= 0)
+        v, w = np.where(region, 1.0 - t, v), np.where(region, t, w)
+        region = (vb <= 0) & (d2 >= 0) & (d6 <= 0)  # edge ac
         t = d2 / (d2 - d6)
-        closest = np.where(ac_region[:, None], a + ac * t[:, None], closest)
-        closest = np.where(((d6 >= 0) & (d5 <= d6))[:, None], c, closest)
-        ab_region = (vc <= 0) & (d1 >= 0) & (d3 <= 0)
+        v, w = np.where(region, 0.0, v), np.where(region, t, w)
+        region = (d6 >= 0) & (d5 <= d6)  # corner c
+        v, w = np.where(region, 0.0, v), np.where(region, 1.0, w)
+        region = (vc <= 0) & (d1 >= 0) & (d3 <= 0)  # edge ab
         t = d1 / (d1 - d3)
-        closest = np.where(ab_region[:, None], a + ab * t[:, None], closest)
-    closest = np.where(((d3 >= 0) & (d4 <= d3))[:, None], b, closest)
-    closest = np.where(((d1 <= 0) & (d2 <= 0))[:, None], a, closest)
+        v, w = np.where(region, t, v), np.where(region, 0.0, w)
+    region = (d3 >= 0) & (d4 <= d3)  # corner b
+    v, w = np.where(region, 1.0, v), np.where(region, 0.0, w)
+    region = (d1 <= 0) & (d2 <= 0)  # corner a
+    v, w = np.where(region, 0.0, v), np.where(region, 0.0, w)
+    closest = a + ab * v[:, None] + ac * w[:, None]
     # Degenerate (zero-area) triangles: their edges are segments, so the nearest edge point.
     normal = np.cross(ab, ac)
-    scale = np.maximum(np.einsum("ij,ij->i", ab, ab), np.einsum("ij,ij->i", ac, ac))
+    scale = np.maximum(ab_ab, ac_ac)
     degenerate = (np.einsum("ij,ij->i", normal, normal) <= 1e-24 * scale * scale) | ~np.isfinite(closest).all(axis=1)
     if degenerate.any():
         closest[degenerate] = _nearest_on_edges(p[degenerate], tri[degenerate])

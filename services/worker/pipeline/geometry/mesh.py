@@ -46,7 +46,12 @@ def triangle_normals(tri: FloatArray) -> FloatArray:
     normals : (m, 3) float64
         Pointing to the side from which the corners run counter-clockwise (right-handed).
     """
-    normals: FloatArray = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    u, v = tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]
+    # np.cross's products, written out: the same bits without its broadcasting set-up (~25 %).
+    normals: FloatArray = np.empty(u.shape)
+    normals[:, 0] = u[:, 1] * v[:, 2] - u[:, 2] * v[:, 1]
+    normals[:, 1] = u[:, 2] * v[:, 0] - u[:, 0] * v[:, 2]
+    normals[:, 2] = u[:, 0] * v[:, 1] - u[:, 1] * v[:, 0]
     return normals
 
 

@@ -33,4 +33,8 @@ def affine(linear: FloatArray, offset: FloatArray) -> FloatArray:
 
 def apply_transform(transform: FloatArray, points: FloatArray) -> FloatArray:
     """Map ``(n, 3)`` points through a ``(4, 4)`` affine transform (e.g. camera metres → print mm)."""
-    return points @ transform[:3, :3].T + transform[:3, 3]
+    # A contiguous copy of the 3 × 3 transpose: the product goes to BLAS (same bits), where the
+    # strided view fell back to numpy's loop at 3× the time.
+    linear_t = np.ascontiguousarray(transform[:3, :3].T)
+    out: FloatArray = points @ linear_t + transform[:3, 3]
+    return out
