@@ -85,8 +85,8 @@ def signed_volume(vertices: FloatArray, faces: IntArray) -> float:
     volume : float
         Cubic units of ``vertices``; meaningful for a closed mesh.
     """
-    a, b, c = vertices[faces[:, 0]], vertices[faces[:, 1]], vertices[faces[:, 2]]
-    return float(np.einsum("ij,ij->i", a, np.cross(b, c)).sum() / 6.0)
+    tri = vertices[faces]
+    return float(np.einsum("ij,ij->i", tri[:, 0], np.cross(tri[:, 1], tri[:, 2])).sum() / 6.0)
 
 
 def face_components(faces: IntArray, n_vertices: int) -> IntArray:
@@ -105,21 +105,16 @@ def face_components(faces: IntArray, n_vertices: int) -> IntArray:
     if faces.size == 0:
         return np.zeros(0, dtype=np.int64)
     check_shape(faces, ("F", 3), "faces")
-    # Vertex graph with two edges per face (enough to join its three corners): faces sharing
-    # a vertex share its component.  Half the nodes and two thirds of the entries of the
-    # face–vertex graph; unreferenced vertices are singletons no face reads.
-    n = max(int(n_vertices), int(faces.max()) + 1)
+    n_faces = faces.shape[0]
+    # Bipartite face–vertex graph: two faces are connected through any shared vertex.
+    rows = np.repeat(np.arange(n_faces), 3)
     graph = sparse.coo_matrix(
-        (np.ones(2 * faces.shape[0], dtype=np.int8), (faces[:, :2].reshape(-1), faces[:, 1:].reshape(-1))),
-        shape=(n, n),
+        (np.ones(rows.size, dtype=np.int8), (rows, n_faces + faces.reshape(-1))),
+        shape=(n_faces + n_vertices, n_faces + n_vertices),
     )
     _, labels = csgraph.connected_components(graph, directed=False)
-    # Number the components in order of their first face, so ties break by face order.
-    _, first, inverse = np.unique(labels[faces[:, 0]], return_index=True, return_inverse=True)
-    rank = np.empty(first.size, dtype=np.int64)
-    rank[np.argsort(first)] = np.arange(first.size)
-    face_labels: IntArray = rank[inverse.reshape(-1)]
-    return face_labels
+    _, face_labels = np.unique(labels[:n_faces], return_inverse=True)
+    return face_labels.reshape(-1).astype(np.int64)
 
 
 def component_summary(faces: IntArray, n_vertices: int) -> tuple[int, float]:

@@ -170,9 +170,7 @@ def _harmonic_fill(heights: FloatArray, known: BoolArray) -> FloatArray:
         ),
         shape=(n_unknown, n_unknown),
     )
-    # Minimum-degree ordering on Aᵀ + A suits this symmetric 5-point matrix: ~25 % less time
-    # than the default COLAMD, same solution to rounding (1e-14 mm).
-    out[unknown] = spsolve(matrix.tocsc(), rhs[unknown], permc_spec="MMD_AT_PLUS_A")
+    out[unknown] = spsolve(matrix.tocsc(), rhs[unknown])
     return out
 
 
