@@ -159,14 +159,16 @@ def _render(mesh: Mesh, width: int, height: int) -> tuple[FloatArray, float]:
     # Gouraud shading: light and tint per vertex on the terrain (its 0.4 mm grid is a few
     # pixels per cell, indistinguishable from per-pixel normals), flat per face elsewhere.
     vert_rgb = _tint(mesh.observed) * _lambert(vert_n)[:, None]  # (n, 3)
-    face_rgb = (np.array(_STRUCTURE_RGB, dtype=np.float32) / 255.0) * _lambert(face_n)[:, None]  # (m, 3)
     pix_face = front[front_at[covered]]
-    bary = np.clip(weights[covered], 0.0, 1.0).astype(np.float32)
-    bary /= bary.sum(axis=1, keepdims=True)
-    shaded = face_rgb[pix_face]
     on_terrain = terrain[pix_face]
+    # Flat shading only where a pixel shows a wall or the base (a few % of the faces).
+    structure = pix_face[~on_terrain]
+    shaded = np.empty((pix_face.size, 3), dtype=np.float32)
+    shaded[~on_terrain] = (np.array(_STRUCTURE_RGB, dtype=np.float32) / 255.0) * _lambert(face_n[structure])[:, None]
+    bary = np.clip(weights[covered][on_terrain], 0.0, 1.0).astype(np.float32)
+    bary /= bary.sum(axis=1, keepdims=True)
     corner = mesh.faces[pix_face[on_terrain]]  # (p, 3)
-    shaded[on_terrain] = np.einsum("pk,pkc->pc", bary[on_terrain], vert_rgb[corner])
+    shaded[on_terrain] = np.einsum("pk,pkc->pc", bary, vert_rgb[corner])
 
     # Background: a dark slate gradient that keeps the ochre the brightest thing in frame.
     rows = np.linspace(0.0, 1.0, h, dtype=np.float32)[:, None, None]

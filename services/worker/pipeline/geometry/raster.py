@@ -52,20 +52,19 @@ def rasterize_top(
     z = points[faces, 2]  # (m, 3)
     best = np.full(ny * nx, -np.inf)
     best_face = np.full(ny * nx, -1, dtype=np.int64)
-    best_w = np.full((ny * nx, 2), np.nan)
+    weights = np.full((ny * nx, 3), np.nan)
     for owner, node, l1, l2 in _covering_pairs(points, faces, origin, cell, shape):
         zt = z[owner]
         h = zt[:, 0] + l1 * (zt[:, 1] - zt[:, 0]) + l2 * (zt[:, 2] - zt[:, 0])
         np.maximum.at(best, node, h)
         # A later chunk that raises a node's maximum rewrites its face here too.
-        win = h == best[node]
-        best_face[node[win]] = owner[win]
-        best_w[node[win], 0] = l1[win]
-        best_w[node[win], 1] = l2[win]
+        win = np.flatnonzero(h == best[node])
+        at = node.take(win)
+        best_face[at] = owner.take(win)
+        weights[at, 1] = l1.take(win)
+        weights[at, 2] = l2.take(win)
     best[best_face < 0] = np.nan
-    weights = np.empty((ny * nx, 3))
-    weights[:, 1:] = best_w
-    weights[:, 0] = 1.0 - best_w[:, 0] - best_w[:, 1]
+    weights[:, 0] = 1.0 - weights[:, 1] - weights[:, 2]
     return best.reshape(ny, nx), best_face.reshape(ny, nx), weights.reshape(ny, nx, 3)
 
 
@@ -131,13 +130,17 @@ def _covering_pairs(
         row_cols = cols[row_owner]
         owner = np.repeat(row_owner, row_cols)
         jj = np.repeat(lo_x[row_owner], row_cols) + _ramp(row_cols)
-        ii = np.repeat(ii_row, row_cols)
-        px, py = jj - ax[owner], ii - ay[owner]
+        # Row terms once per (triangle, row), repeated along the row: the same products.
+        py_row = ii_row - ay[row_owner]
+        py_e2x = np.repeat(py_row * e2x[row_owner], row_cols)
+        e1x_py = np.repeat(e1x[row_owner] * py_row, row_cols)
+        px = jj - ax[owner]
         k = inv[owner]
-        l1 = (px * e2y[owner] - py * e2x[owner]) * k
-        l2 = (e1x[owner] * py - e1y[owner] * px) * k
-        inside = (l1 >= -1e-9) & (l2 >= -1e-9) & (l1 + l2 <= 1.0 + 1e-9)
-        yield active[owner[inside]], ii[inside] * nx + jj[inside], l1[inside], l2[inside]
+        l1 = (px * e2y[owner] - py_e2x) * k
+        l2 = (e1x_py - e1y[owner] * px) * k
+        inside = np.flatnonzero((l1 >= -1e-9) & (l2 >= -1e-9) & (l1 + l2 <= 1.0 + 1e-9))
+        ii = np.repeat(ii_row, row_cols).take(inside)
+        yield active.take(owner.take(inside)), ii * nx + jj.take(inside), l1.take(inside), l2.take(inside)
 
 
 def _ramp(counts: IntArray) -> IntArray:
