@@ -18,7 +18,6 @@ import numpy as np
 import numpy.typing as npt
 
 from services.worker.pipeline.checks import check_shape
-from services.worker.pipeline.geometry.mesh import triangle_normals
 from services.worker.pipeline.types import FloatArray, Mesh
 from shared.errors import DegenerateGeometryError, InputError
 from shared.schemas import OutputFormat
@@ -184,7 +183,7 @@ def write_stl(path: str | Path, mesh: Mesh) -> None:
     """
     _require_faces(mesh)
     tri = mesh.vertices[mesh.faces]  # (m, 3, 3)
-    normals = triangle_normals(tri)
+    normals = mesh.face_normals
     length = np.linalg.norm(normals, axis=1, keepdims=True)
     normals = np.divide(normals, length, out=np.zeros_like(normals), where=length > 0)
     record = np.dtype([("normal", "<f4", 3), ("tri", "<f4", (3, 3)), ("attr", "<u2")])

@@ -20,7 +20,7 @@ import numpy.typing as npt
 from PIL import Image, ImageDraw
 
 from services.worker.pipeline.export import INFERRED_RGB, OBSERVED_RGB
-from services.worker.pipeline.geometry.mesh import terrain_inferred_fraction, triangle_normals
+from services.worker.pipeline.geometry.mesh import terrain_inferred_fraction
 from services.worker.pipeline.geometry.raster import rasterize_top
 from services.worker.pipeline.types import BoolArray, FloatArray, IntArray, Mesh
 from shared.errors import DegenerateGeometryError, InputError
@@ -145,9 +145,8 @@ def _render(mesh: Mesh, width: int, height: int) -> tuple[FloatArray, float]:
     screen = np.column_stack(
         [(sx - (sx.min() + sx.max()) / 2) * px + cx, -(sy - (sy.min() + sy.max()) / 2) * px + cy, -depth]
     )
-    tri = verts[mesh.faces]
-    face_n = triangle_normals(tri)
-    face_n /= np.maximum(np.linalg.norm(face_n, axis=1, keepdims=True), 1e-300)
+    face_n = mesh.face_normals
+    face_n = face_n / np.maximum(np.linalg.norm(face_n, axis=1, keepdims=True), 1e-300)
     # Back faces of a closed solid are never visible; culling them also skips the base's long
     # fan triangles, whose screen bounding boxes would dominate the rasteriser's work.
     front = np.flatnonzero(face_n @ forward < 0)

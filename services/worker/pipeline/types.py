@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from functools import cached_property
 from typing import Any
 
 import numpy as np
@@ -56,3 +57,17 @@ class Mesh:
     def inferred_fraction(self) -> float:
         """Fraction of vertices flagged inferred (0 when the mesh is empty)."""
         return float(1.0 - self.observed.mean()) if self.observed.size else 0.0
+
+    @cached_property
+    def face_normals(self) -> FloatArray:
+        """Area-weighted normal of each face, (m, 3) float64, computed once per mesh.
+
+        :func:`~services.worker.pipeline.geometry.mesh.triangle_normals` of the faces: the STL
+        writer, the printability metrics and the preview all need them for the printable solid,
+        and a mesh is not modified once built.  Read-only: callers that normalise make a copy.
+        """
+        from services.worker.pipeline.geometry.mesh import triangle_normals
+
+        normals = triangle_normals(self.vertices[self.faces])
+        normals.flags.writeable = False
+        return normals

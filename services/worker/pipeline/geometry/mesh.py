@@ -269,8 +269,7 @@ def terrain_inferred_fraction(mesh: Mesh) -> float:
     """
     if mesh.n_faces == 0:
         return 0.0
-    tri = mesh.vertices[mesh.faces]  # (m, 3, 3)
-    normal_z2 = triangle_normals(tri)  # 2·area·n
+    normal_z2 = mesh.face_normals  # 2·area·n
     area = 0.5 * np.linalg.norm(normal_z2, axis=1)
     top = normal_z2[:, 2] > 0
     total = float(area[top].sum())
