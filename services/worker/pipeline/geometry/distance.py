@@ -110,10 +110,14 @@ def _height_grid_distance(points: FloatArray, grid: HeightGrid) -> FloatArray:
     ci = np.clip(np.floor(py / cell), 0, ny - 2).astype(np.int64)
     cj = np.clip(np.floor(px / cell), 0, nx - 2).astype(np.int64)
     best = np.minimum(best, _cell_distance(points, ci, cj, h, cell))
+    # Every cell of ring r is at least (r − 1) cells plus the point's distance to its own
+    # cell's border away horizontally (0 for a point outside the grid): a point nearer to its
+    # surface than that skips the ring (most do, already at ring 1).
+    fx, fy = px - cj * cell, py - ci * cell
+    margin = np.maximum(np.minimum(np.minimum(fx, cell - fx), np.minimum(fy, cell - fy)), 0.0)
     todo = np.arange(points.shape[0])
     for ring in range(1, max(ny, nx)):
-        # Every cell of this ring is at least (ring − 1) cells away horizontally.
-        todo = todo[best[todo] > (ring - 1) * cell]
+        todo = todo[best[todo] > (ring - 1) * cell + margin[todo]]
         if not todo.size:
             break
         for di in range(-ring, ring + 1):
