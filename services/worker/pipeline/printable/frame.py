@@ -96,17 +96,25 @@ def _robust_plane(points: FloatArray, weights: FloatArray, params: PrintParams) 
     w = weights / weights.sum()
     centre = w @ points
     normal = np.array([0.0, 1.0, 0.0])
+    # The same operations as d = points − centre, (d · w).T @ d, |d @ n| and the Cauchy weights,
+    # written into buffers reused across the rounds (allocation was half of each round).
+    d, weighted = np.empty_like(points), np.empty_like(points)
+    scaled = np.empty_like(weights)
     for _ in range(params.ground_iterations):
         centre = (w @ points) / w.sum()
-        d = points - centre
-        cov = (d * w[:, None]).T @ d
+        np.subtract(points, centre, out=d)
+        np.multiply(d, w[:, None], out=weighted)
+        cov = weighted.T @ d
         _, vecs = np.linalg.eigh(cov)
         normal = vecs[:, 0]
         residual = np.abs(d @ normal)
         sigma = 1.4826 * float(np.median(residual))
         if sigma <= 0:
             break
-        w = weights / (1.0 + (residual / (params.ground_cauchy_scale * sigma)) ** 2)
+        np.divide(residual, params.ground_cauchy_scale * sigma, out=scaled)
+        np.square(scaled, out=scaled)
+        scaled += 1.0
+        w = np.divide(weights, scaled)
     spread = np.linalg.eigvalsh(((points - centre) * (weights / weights.sum())[:, None]).T @ (points - centre))
     if spread[1] <= 1e-12 * max(spread[2], 1e-300):
         raise DegenerateGeometryError("surface is a line or a point: no ground plane", eigenvalues=spread.tolist())
