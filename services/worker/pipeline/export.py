@@ -182,19 +182,20 @@ def write_stl(path: str | Path, mesh: Mesh) -> None:
         ``faces`` (m, 3) int64 with m ≥ 1.
     """
     _require_faces(mesh)
-    tri = mesh.vertices[mesh.faces]  # (m, 3, 3)
     normals = mesh.face_normals
     length = np.linalg.norm(normals, axis=1, keepdims=True)
     normals = np.divide(normals, length, out=np.zeros_like(normals), where=length > 0)
     record = np.dtype([("normal", "<f4", 3), ("tri", "<f4", (3, 3)), ("attr", "<u2")])
-    data = np.zeros(tri.shape[0], dtype=record)
+    data = np.empty(mesh.n_faces, dtype=record)
     data["normal"] = normals
-    data["tri"] = tri
+    # Cast once per vertex, then gather: the same float32 corners as casting (m, 3, 3) float64.
+    data["tri"] = mesh.vertices.astype(np.float32)[mesh.faces]
+    data["attr"] = 0
     header = b"marsprint binary STL".ljust(80, b" ")
     with open(path, "wb") as fh:
         fh.write(header)
-        fh.write(np.uint32(tri.shape[0]).tobytes())
-        fh.write(data.tobytes())
+        fh.write(np.uint32(mesh.n_faces).tobytes())
+        fh.write(memoryview(data).cast("B"))  # the record array's own buffer, no bytes copy
 
 
 def write_obj(path: str | Path, mesh: Mesh, *, header_lines: Sequence[str] = ()) -> None:
