@@ -8,12 +8,13 @@ from pathlib import Path
 
 from services.worker.cli.common import output_dir
 from shared.config import get_settings
+from shared.schemas import RoverCamera, RoverMission
 
 
 def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     """Add the ``fetch`` command."""
-    from services.worker.sources import CAMERAS, MISSIONS
-
+    # The schema's enums, not ``sources``: registering every command must not load the HTTP client.
+    missions, cameras = [m.value for m in RoverMission], [c.value for c in RoverCamera]
     p = sub.add_parser(
         "fetch",
         help="download a rover stereo pair from NASA's raw-image API",
@@ -22,10 +23,10 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
         "left_record.json, right_record.json and pair.json. Hosts, base URLs, timeouts and retries "
         "come from the MARSPRINT_* settings.",
     )
-    p.add_argument("--mission", required=True, choices=MISSIONS, help="msl (Curiosity) or m2020 (Perseverance)")
+    p.add_argument("--mission", required=True, choices=missions, help="msl (Curiosity) or m2020 (Perseverance)")
     p.add_argument("--sol", required=True, type=int, help="mission sol")
     p.add_argument("--sclk", required=True, help="spacecraft clock of the exposure (as in the image id)")
-    p.add_argument("--camera", default="navcam", choices=CAMERAS, help="stereo camera pair (default navcam)")
+    p.add_argument("--camera", default="navcam", choices=cameras, help="stereo camera pair (default navcam)")
     p.add_argument("-o", "--out", required=True, type=Path, help="output directory")
     p.set_defaults(func=_run)
 

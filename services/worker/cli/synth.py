@@ -6,7 +6,6 @@ import argparse
 from pathlib import Path
 
 from services.worker.cli.common import output_dir, stderr_progress
-from services.worker.pipeline import synth
 
 
 def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
@@ -30,6 +29,9 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
 
 
 def _run(args: argparse.Namespace) -> int:
+    # Imported here: building the parser (every command registers) must not load the renderer.
+    from services.worker.pipeline import synth
+
     out = output_dir(args.out)
     progress = stderr_progress()
     progress("synthesising scene", 0.0)
