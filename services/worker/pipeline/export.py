@@ -195,7 +195,7 @@ def write_stl(path: str | Path, mesh: Mesh) -> None:
     with open(path, "wb") as fh:
         fh.write(header)
         fh.write(np.uint32(mesh.n_faces).tobytes())
-        fh.write(memoryview(data).cast("B"))  # the record array's own buffer, no bytes copy
+        fh.write(data.data)  # the record array's own buffer, no bytes copy
 
 
 def write_obj(path: str | Path, mesh: Mesh, *, header_lines: Sequence[str] = ()) -> None:
