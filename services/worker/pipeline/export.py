@@ -26,6 +26,7 @@ __all__ = [
     "JOB_ARRAYS",
     "INFERRED_RGB",
     "OBSERVED_RGB",
+    "PLINTH_RGB",
     "load_mesh",
     "vertex_colors",
     "write_3mf",
@@ -44,6 +45,8 @@ __all__ = [
 OBSERVED_RGB = (193, 104, 62)
 #: Inferred (reconstructed) surface: a cool blue-grey, unmistakable next to the ochre.
 INFERRED_RGB = (112, 128, 150)
+#: Plinth joining several measured pieces (structure, neither terrain class): the walls' warm grey.
+PLINTH_RGB = (150, 146, 140)
 
 #: 3MF metadata names the core specification defines; others go in the marsprint namespace.
 _3MF_METADATA = {
@@ -192,9 +195,13 @@ def vertex_colors(mesh: Mesh) -> np.ndarray:
     Returns
     -------
     colors : (n, 3) uint8
-        :data:`OBSERVED_RGB` where observed, :data:`INFERRED_RGB` elsewhere.
+        :data:`OBSERVED_RGB` where observed, :data:`INFERRED_RGB` elsewhere, :data:`PLINTH_RGB`
+        on a plinth (``mesh.plinth``).
     """
-    return np.where(mesh.observed[:, None], np.array(OBSERVED_RGB), np.array(INFERRED_RGB)).astype(np.uint8)
+    rgb = np.where(mesh.observed[:, None], np.array(OBSERVED_RGB), np.array(INFERRED_RGB)).astype(np.uint8)
+    if mesh.plinth is not None:
+        rgb[mesh.plinth] = PLINTH_RGB
+    return rgb
 
 
 def write_stl(path: str | Path, mesh: Mesh) -> None:
@@ -241,7 +248,7 @@ def write_obj(
     v = mesh.vertices
     lines = [f"# {part}".rstrip() for line in header_lines for part in str(line).splitlines() or [""]]
     lines.append(f"# vertices {mesh.n_vertices}, faces {mesh.n_faces}; colour: observed "
-                 f"{OBSERVED_RGB}, inferred {INFERRED_RGB}")
+                 f"{OBSERVED_RGB}, inferred {INFERRED_RGB}" + ("" if mesh.plinth is None else f", plinth {PLINTH_RGB}"))
     with open(path, "wb") as fh:
         fh.write(("\n".join(lines) + "\n").encode("utf-8"))
         fh.write(
@@ -280,13 +287,17 @@ def write_3mf(path: str | Path, mesh: Mesh, *, metadata: Mapping[str, str] | Non
     material = np.asarray(~mesh.observed[mesh.faces].all(axis=1), dtype=np.int64)
     observed_hex = "#{:02X}{:02X}{:02X}FF".format(*OBSERVED_RGB)
     inferred_hex = "#{:02X}{:02X}{:02X}FF".format(*INFERRED_RGB)
+    plinth_base = ""
+    if mesh.plinth is not None:  # a third material, only when there is a plinth (one piece: as before)
+        material[mesh.plinth[mesh.faces].any(axis=1)] = 2
+        plinth_base = '<base name="plinth" displaycolor="#{:02X}{:02X}{:02X}FF"/>'.format(*PLINTH_RGB)
     v, f = mesh.vertices, mesh.faces
     head = (
         '<?xml version="1.0" encoding="UTF-8"?>\n'
         f'<model unit="millimeter" xml:lang="en-US" xmlns="{_3MF_CORE}" xmlns:marsprint="{_MARSPRINT_NS}">\n'
         + "".join(meta_xml) + "\n<resources>\n"
         f'<basematerials id="1"><base name="observed" displaycolor="{observed_hex}"/>'
-        f'<base name="inferred" displaycolor="{inferred_hex}"/></basematerials>\n'
+        f'<base name="inferred" displaycolor="{inferred_hex}"/>{plinth_base}</basematerials>\n'
         '<object id="2" type="model" pid="1" pindex="0"><mesh>\n<vertices>\n'
     )
     model = b"".join(

@@ -253,6 +253,20 @@ class PrintParams(_Frozen):
         description="Footprints `rectangle` and `disc`: the shape must be >= 90 % measured (issue 13: a rover "
         "tile's top was 42 % inferred fill; at 10 % fill the print reads as measurement).",
     )
+    footprint_min_piece_share: float = Field(
+        0.1,
+        gt=0,
+        le=1,
+        description="Footprint `measured`: print every measured piece of >= 10 % of the largest piece's area "
+        "(two fused pairs that do not overlap are two pieces of similar size); smaller specks are strays.",
+    )
+    footprint_bridge_width: float = Field(
+        0.04,
+        gt=0,
+        le=1,
+        description="Footprint `measured`, several pieces: the plinth strips joining them are 4 % of the pieces' "
+        "longest span wide (4.8 mm at 120 mm: a dozen 0.4 mm wall lines, stiff enough to hold the pieces).",
+    )
     voxel_sample_spacing: float = Field(
         0.5, description="Voxel route: surface samples every half voxel, so every voxel a triangle crosses is hit."
     )

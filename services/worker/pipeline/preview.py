@@ -19,7 +19,7 @@ import numpy as np
 import numpy.typing as npt
 from PIL import Image, ImageDraw
 
-from services.worker.pipeline.export import INFERRED_RGB, OBSERVED_RGB
+from services.worker.pipeline.export import INFERRED_RGB, OBSERVED_RGB, PLINTH_RGB
 from services.worker.pipeline.geometry.mesh import terrain_inferred_fraction
 from services.worker.pipeline.geometry.raster import rasterize_top
 from services.worker.pipeline.types import BoolArray, FloatArray, IntArray, Mesh
@@ -107,7 +107,7 @@ def render_preview(
         [
             (OBSERVED_RGB, f"observed terrain ({observed_pct:.0f} %)"),
             (INFERRED_RGB, f"inferred terrain ({100 - observed_pct:.0f} %)"),
-            (_STRUCTURE_RGB, "sides and base"),
+            (_STRUCTURE_RGB, "sides and base" if mesh.plinth is None else "sides, base, plinth joining the pieces"),
         ],
         small,
         0.85 * font_px,
@@ -157,7 +157,7 @@ def _render(mesh: Mesh, width: int, height: int) -> tuple[FloatArray, float]:
 
     # Gouraud shading: light and tint per vertex on the terrain (its 0.4 mm grid is a few
     # pixels per cell, indistinguishable from per-pixel normals), flat per face elsewhere.
-    vert_rgb = _tint(mesh.observed) * _lambert(vert_n)[:, None]  # (n, 3)
+    vert_rgb = _tint(mesh.observed, mesh.plinth) * _lambert(vert_n)[:, None]  # (n, 3)
     pix_face = front[front_at[covered]]
     on_terrain = terrain[pix_face]
     # Flat shading only where a pixel shows a wall or the base (a few % of the faces).
@@ -199,9 +199,11 @@ def _lambert(normals: FloatArray) -> npt.NDArray[np.float32]:
     return out
 
 
-def _tint(observed: BoolArray) -> npt.NDArray[np.float32]:
-    """Observed ochre or inferred blue-grey per vertex, (n, 3) in [0, 1]."""
+def _tint(observed: BoolArray, plinth: BoolArray | None = None) -> npt.NDArray[np.float32]:
+    """Observed ochre or inferred blue-grey per vertex (plinth: the neutral grey), (n, 3) in [0, 1]."""
     rgb = np.where(observed[:, None], np.array(OBSERVED_RGB), np.array(INFERRED_RGB))
+    if plinth is not None:
+        rgb[plinth] = PLINTH_RGB
     return (rgb / 255.0).astype(np.float32)
 
 

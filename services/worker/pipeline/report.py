@@ -171,7 +171,8 @@ def measure(
 
 
 #: Footprint facts of the printable stage's report copied into the report's printable section.
-_FOOTPRINT_KEYS = ("footprint", "cells", "measured_node_fraction", "grid_shape", "cell_mm", "filled_fraction")
+_FOOTPRINT_KEYS = ("footprint", "cells", "measured_node_fraction", "grid_shape", "cell_mm", "filled_fraction",
+                   "pieces", "piece_shares", "plinth_cells")  # fmt: skip
 
 #: Measured DEM cells compared with the print for its repair deviation (a fixed stride above it).
 _DEVIATION_SAMPLES = 20_000

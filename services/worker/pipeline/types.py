@@ -36,6 +36,9 @@ class Mesh:
         One-sigma height uncertainty per vertex, in the mesh's length unit (print millimetres
         for printable meshes, vertical exaggeration included); NaN where there is no estimate
         (walls, base).  None when the mesh carries none (single-pair completion meshes).
+    plinth : (n,) bool or None
+        Printable meshes of several measured pieces: the top vertices of the plinth joining
+        them (structure at base level, neither observed nor inferred terrain).  None: no plinth.
     """
 
     vertices: FloatArray
@@ -43,6 +46,7 @@ class Mesh:
     observed: BoolArray
     meta: dict[str, Any] = field(default_factory=dict)
     sigma: FloatArray | None = None
+    plinth: BoolArray | None = None
 
     def __post_init__(self) -> None:
         check_shape(self.vertices, ("N", 3), "vertices")
@@ -51,6 +55,8 @@ class Mesh:
         check_shape(self.observed, (self.vertices.shape[0],), "observed")
         if self.sigma is not None:
             check_shape(self.sigma, (self.vertices.shape[0],), "sigma")
+        if self.plinth is not None:
+            check_shape(self.plinth, (self.vertices.shape[0],), "plinth")
 
     @property
     def n_vertices(self) -> int:

@@ -140,14 +140,15 @@ def test_a_region_crops_the_dem_in_its_frame_and_one_outside_is_refused():
         print_dem(dem, PARAMS, footprint="region")
 
 
-def test_the_larger_of_two_pieces_is_printed_at_the_full_print_resolution():
+def test_the_larger_of_two_pieces_alone_is_printed_at_the_full_print_resolution():
     h, w = 400, 1000  # 1 cm cells: two 4 m × 4 m pieces, 2 m apart (two pairs that do not overlap)
     height = np.full((h, w), np.nan)
     height[:, :400] = 0.0
     height[50:350, 600:900] = 0.1
     measured = np.isfinite(height)
     dem = Dem(height, np.full((h, w), 0.01), measured.astype(np.int32), measured, np.zeros(2), 0.01, "camera")
-    result = print_dem(dem, PARAMS, footprint="measured")
+    largest_only = PARAMS.model_copy(update={"footprint_min_piece_share": 1.0})
+    result = print_dem(dem, largest_only, footprint="measured")
     report = result.report
     assert_printable(report)
     # The data span 10 m (k = 4 to fit 320 cells); the printed piece, 4 m, is gridded again (k = 2).

@@ -256,6 +256,8 @@ def terrain_inferred_fraction(mesh: Mesh) -> float:
     The terrain top is every upward-facing triangle (normal z > 0): in the solid route exactly
     the height grid (walls are vertical, the base faces down); in the voxel route the upper
     side of the shell.  A triangle counts by the mean inferred flag of its three vertices.
+    Triangles touching a plinth vertex (``mesh.plinth``: the base-level strips joining several
+    measured pieces) are structure, not terrain, and do not count.
 
     Parameters
     ----------
@@ -272,6 +274,8 @@ def terrain_inferred_fraction(mesh: Mesh) -> float:
     normal_z2 = mesh.face_normals  # 2·area·n
     area = 0.5 * np.linalg.norm(normal_z2, axis=1)
     top = normal_z2[:, 2] > 0
+    if mesh.plinth is not None:
+        top &= ~mesh.plinth[mesh.faces].any(axis=1)
     total = float(area[top].sum())
     if total <= 0:
         return 0.0

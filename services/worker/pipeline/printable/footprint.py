@@ -21,11 +21,12 @@ from scipy import ndimage
 
 from services.worker.pipeline.geometry.heightfield import pinch_points
 from services.worker.pipeline.params import PrintParams
+from services.worker.pipeline.printable.islands import bridge_pieces, kept_pieces
 from services.worker.pipeline.types import BoolArray
 from shared.errors import DegenerateGeometryError, RegionOutsideDataError
 from shared.schemas import Footprint
 
-__all__ = ["NodeBox", "cell_nodes", "clean_cells", "footprint_cells", "region_box"]
+__all__ = ["NodeBox", "cell_nodes", "clean_cells", "footprint_cells", "footprint_plan", "region_box"]
 
 
 @dataclass(frozen=True)
@@ -62,7 +63,20 @@ def footprint_cells(
     *,
     region: NodeBox | None = None,
 ) -> tuple[BoolArray, dict[str, Any]]:
-    """Return the cells the print covers.
+    """Return the cells the print covers (plinth included) and its facts: :func:`footprint_plan` less the plinth."""
+    cells, _, info = footprint_plan(measured, data, mode, params, region=region)
+    return cells, info
+
+
+def footprint_plan(
+    measured: BoolArray,
+    data: BoolArray,
+    mode: Footprint,
+    params: PrintParams,
+    *,
+    region: NodeBox | None = None,
+) -> tuple[BoolArray, BoolArray, dict[str, Any]]:
+    """Return the cells the print covers, and which of them are plinth.
 
     Parameters
     ----------
@@ -72,8 +86,9 @@ def footprint_cells(
         Nodes that hold any height (measured or inferred); ``bbox`` covers their bounding box.
     mode : Footprint
     params : PrintParams
-        ``footprint_smooth_cells`` (outline smoothing radius) and ``footprint_min_measured``
-        (the measured fraction ``rectangle`` and ``disc`` must reach).
+        ``footprint_smooth_cells`` (outline smoothing radius), ``footprint_min_measured``
+        (the measured fraction ``rectangle`` and ``disc`` must reach), ``footprint_min_piece_share``
+        and ``footprint_bridge_width`` (``measured``: which pieces to keep, the plinth's width).
     region : NodeBox, optional
         ``region`` mode: the requested nodes, already clipped to the grid (None: outside it).
 
@@ -81,9 +96,14 @@ def footprint_cells(
     -------
     cells : (ny - 1, nx - 1) bool
         One 4-connected piece, no holes, no corner-only contacts.
+    plinth : (ny - 1, nx - 1) bool
+        The cells of ``cells`` that join several measured pieces (``measured`` mode only; all
+        False for one piece): printed at base level, neither measured nor inferred terrain.
     info : dict
         ``footprint`` (the mode), ``cells`` (how many), ``measured_node_fraction`` of the
-        covered nodes.
+        covered nodes off the plinth; with several pieces also ``pieces`` (how many),
+        ``piece_shares`` (each piece's share of the pieces' cells, largest first) and
+        ``plinth_cells``.
 
     Raises
     ------
@@ -108,12 +128,15 @@ def footprint_cells(
         if measured.sum() < 4:
             raise DegenerateGeometryError("too little measured terrain to follow", measured_nodes=int(measured.sum()))
         if mode is Footprint.measured:
-            nodes = _measured_nodes(measured, params.footprint_smooth_cells)
+            pieces = _measured_nodes(measured, params.footprint_smooth_cells, params.footprint_min_piece_share)
+            if len(pieces) > 1:
+                return _joined(pieces, measured, params)
+            nodes = pieces[0]
         elif mode is Footprint.rectangle:
             nodes = _box_nodes(_best_rectangle(measured, params.footprint_min_measured), measured.shape)
         else:
             nodes = _best_disc(measured, params.footprint_min_measured)
-    cells = clean_cells(nodes[:-1, :-1] & nodes[:-1, 1:] & nodes[1:, :-1] & nodes[1:, 1:])
+    cells = clean_cells(_node_cells(nodes))
     if not cells.any():
         raise DegenerateGeometryError("the footprint covers no grid cell", footprint=mode.value, grid=[ny, nx])
     covered = cell_nodes(cells)
@@ -122,7 +145,53 @@ def footprint_cells(
         "cells": int(cells.sum()),
         "measured_node_fraction": float(measured[covered].mean()),
     }
-    return cells, info
+    return cells, np.zeros_like(cells), info
+
+
+def _node_cells(nodes: BoolArray) -> BoolArray:
+    """(ny - 1, nx - 1) bool: the cells whose four nodes are all in ``nodes``."""
+    return np.asarray(nodes[:-1, :-1] & nodes[:-1, 1:] & nodes[1:, :-1] & nodes[1:, 1:], dtype=bool)
+
+
+def _joined(
+    node_pieces: list[BoolArray], measured: BoolArray, params: PrintParams
+) -> tuple[BoolArray, BoolArray, dict[str, Any]]:
+    """Several measured pieces and the plinth strips joining them into one clean piece of cells.
+
+    The pieces are taken again on cells (a node piece's cells may split or shrink to a speck),
+    joined along their minimum spanning tree by strips ``footprint_bridge_width`` of the pieces'
+    longest span wide; what the clean-up adds (an area the strips enclose, a pinch's bridge
+    cell) is plinth too.
+    """
+    union = np.zeros(measured.shape, dtype=bool)
+    for nodes in node_pieces:
+        union |= nodes
+    pieces = kept_pieces(_node_cells(union), params.footprint_min_piece_share)
+    if not pieces:
+        raise DegenerateGeometryError("the footprint covers no grid cell", footprint=Footprint.measured.value)
+    terrain = np.zeros_like(pieces[0])
+    for piece in pieces:
+        terrain |= piece
+    rows, cols = np.nonzero(terrain)
+    span = max(int(np.ptp(rows)), int(np.ptp(cols))) + 1
+    width = max(_MIN_BRIDGE_CELLS, params.footprint_bridge_width * span)
+    cells = clean_cells(terrain | bridge_pieces(pieces, width))
+    plinth = cells & ~terrain
+    terrain &= cells
+    areas = np.array([float((p & cells).sum()) for p in pieces])
+    info = {
+        "footprint": Footprint.measured.value,
+        "cells": int(cells.sum()),
+        "measured_node_fraction": float(measured[cell_nodes(terrain)].mean()),
+        "pieces": len(pieces),
+        "piece_shares": (areas / areas.sum()).round(4).tolist(),
+        "plinth_cells": int(plinth.sum()),
+    }
+    return cells, plinth, info
+
+
+#: Narrowest plinth strip, cells: a strip 3 cells wide stays 4-connected along any diagonal.
+_MIN_BRIDGE_CELLS = 3.0
 
 
 def cell_nodes(cells: BoolArray) -> BoolArray:
@@ -146,8 +215,10 @@ def _disc(radius: int) -> BoolArray:
     return np.asarray(r[:, None] ** 2 + r[None, :] ** 2 <= radius * radius + radius, dtype=bool)
 
 
-def _measured_nodes(measured: BoolArray, radius: int) -> BoolArray:
-    """Well-measured nodes: gaps and notches closed, then strays and spurs opened away; largest piece, holes filled.
+def _measured_nodes(measured: BoolArray, radius: int, min_share: float) -> list[BoolArray]:
+    """Well-measured nodes: gaps and notches closed, strays and spurs opened away; the pieces kept, holes filled.
+
+    The pieces are those ≥ ``min_share`` of the largest's area (:func:`kept_pieces`), largest first.
 
     Closing first bridges the small gaps stereo leaves between measured patches, so a scattered
     measurement stays one piece; the opening after it removes what is thinner than the disc.
@@ -161,7 +232,7 @@ def _measured_nodes(measured: BoolArray, radius: int) -> BoolArray:
         nodes = padded[radius + 1 : -radius - 1, radius + 1 : -radius - 1]
         if not nodes.any():  # a sliver thinner than the smoothing: follow it unsmoothed
             nodes = measured
-    return _largest_piece(nodes)
+    return kept_pieces(nodes, min_share)
 
 
 def _largest_piece(mask: BoolArray) -> BoolArray:

@@ -19,7 +19,7 @@ from services.worker.pipeline.geometry.heightfield import MaskedLayout, masked_l
 from services.worker.pipeline.geometry.transform import affine
 from services.worker.pipeline.geometry.verdict import check_printable
 from services.worker.pipeline.params import PrintParams
-from services.worker.pipeline.printable.footprint import footprint_cells, region_box
+from services.worker.pipeline.printable.footprint import cell_nodes, footprint_plan, region_box
 from services.worker.pipeline.printable.verdict import PrintableResult
 from services.worker.pipeline.types import BoolArray, FloatArray, IntArray, Mesh
 from shared.errors import DegenerateGeometryError
@@ -84,7 +84,9 @@ def grid_print(
     PrintableResult
         Top vertices first (``report["top_vertices"]`` of them), then the outline's bottom
         vertices; ``mesh.sigma`` holds the top's height uncertainty in print millimetres (NaN on
-        walls and base).  ``transform`` maps ground metres to print millimetres.
+        walls and base).  ``transform`` maps ground metres to print millimetres.  With several
+        measured pieces (``report["pieces"]``) the plinth joining them is at base level and
+        ``mesh.plinth`` flags its top vertices (neither observed nor inferred; sigma NaN).
     """
     heights = np.asarray(grid.heights, dtype=np.float64)
     data = np.isfinite(heights)
@@ -92,27 +94,38 @@ def grid_print(
     box = None
     if mode is Footprint.region and region is not None:
         box = region_box(region, grid.origin, grid.cell, heights.shape)
-    cells, info = footprint_cells(measured, data, mode, params, region=box)
+    cells, plinth, info = footprint_plan(measured, data, mode, params, region=box)
     rows, cols = np.nonzero(cells)
     r0, r1, c0, c1 = int(rows.min()), int(rows.max()) + 1, int(cols.min()), int(cols.max()) + 1  # node bounds
     sub = np.s_[r0 : r1 + 1, c0 : c1 + 1]
-    cells = cells[r0:r1, c0:c1]
-    known = data[sub]
+    cells, plinth = cells[r0:r1, c0:c1], plinth[r0:r1, c0:c1]
+    # Plinth nodes: those no terrain cell touches (a terrain cell's nodes keep their heights).
+    base_nodes = cell_nodes(plinth) & ~cell_nodes(cells & ~plinth)
+    known = data[sub] & ~base_nodes
     filled = harmonic_fill(np.where(known, heights[sub], 0.0), known)
     layout = masked_layout(cells)
+    on_plinth = base_nodes.ravel()[layout.top_nodes]
     top_h = filled.ravel()[layout.top_nodes]
     extent = np.array([(c1 - c0) * grid.cell, (r1 - r0) * grid.cell])
     scale = size / float(extent.max())
-    h_min = float(top_h.min())
+    h_min = float(top_h[~on_plinth].min())
+    filled[base_nodes] = h_min  # the plinth's top at base level: base_thickness above z = 0
     z_scale = scale * exaggeration
     vertices = masked_solid((filled - h_min) * z_scale + base, layout, grid.cell * scale)
     n_top = layout.top_nodes.size
     observed = np.zeros(vertices.shape[0], dtype=bool)
-    observed[:n_top] = measured[sub].ravel()[layout.top_nodes]
+    observed[:n_top] = measured[sub].ravel()[layout.top_nodes] & ~on_plinth
     sigma_mm = np.full(vertices.shape[0], np.nan)
     if grid.sigma is not None:
         sigma_mm[:n_top] = np.asarray(grid.sigma, dtype=np.float64)[sub].ravel()[layout.top_nodes] * z_scale
-    mesh = Mesh(vertices, layout.faces, observed, meta={"units": "mm", "route": "solid"}, sigma=sigma_mm)
+        sigma_mm[:n_top][on_plinth] = np.nan
+    plinth_v = None
+    if on_plinth.any():
+        plinth_v = np.zeros(vertices.shape[0], dtype=bool)
+        plinth_v[:n_top] = on_plinth
+    mesh = Mesh(
+        vertices, layout.faces, observed, meta={"units": "mm", "route": "solid"}, sigma=sigma_mm, plinth=plinth_v
+    )
     lo = grid.origin + grid.cell * np.array([c0, r0])
     transform = affine(np.diag([scale, scale, z_scale]), np.array([-lo[0] * scale, -lo[1] * scale, 0.0]))
     transform[2, 3] = base - h_min * z_scale
@@ -121,7 +134,7 @@ def grid_print(
         route="solid",
         grid_shape=[r1 - r0 + 1, c1 - c0 + 1],
         cell_mm=grid.cell * scale,
-        filled_fraction=float(1.0 - known.ravel()[layout.top_nodes].mean()),
+        filled_fraction=float(1.0 - known.ravel()[layout.top_nodes][~on_plinth].mean()),
         base_thickness_mm=base,
         vertical_exaggeration=exaggeration,
         footprint_m=extent.tolist(),
