@@ -72,8 +72,8 @@ class OutputFormat(StrEnum):
 class Footprint(StrEnum):
     """Which part of the ground the print covers."""
 
-    #: the outline follows the well-measured cells (largest component, holes kept as inferred,
-    #: outline smoothed); walls follow it, concave allowed
+    #: the outline follows the well-measured cells (every piece >= 10 % of the largest, joined by
+    #: a base-level plinth; holes kept as inferred, outline smoothed); walls follow it, concave allowed
     measured = "measured"
     #: the largest axis-aligned rectangle inside the data that is >= 90 % measured
     rectangle = "rectangle"

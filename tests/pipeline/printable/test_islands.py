@@ -9,16 +9,18 @@ from scipy import ndimage
 from services.worker.pipeline.export import PLINTH_RGB, vertex_colors
 from services.worker.pipeline.geometry.dem import Dem
 from services.worker.pipeline.geometry.mesh import terrain_inferred_fraction
-from services.worker.pipeline.printable import print_dem
+from services.worker.pipeline.printable import make_printable, print_dem
 from services.worker.pipeline.printable.islands import bridge_pieces, kept_pieces
-from tests.pipeline.printable.helpers import PARAMS
+from services.worker.pipeline.printable.verdict import PrintableResult
+from services.worker.pipeline.types import Mesh
+from tests.pipeline.printable.helpers import PARAMS, WORLD_UP_IN_CAMERA, sine_sheet
 from tests.utils.meshes import assert_printable
 
 CELL = 0.02  # metres
 SHAPE = (200, 300)  # (H, W): 4 m north × 6 m east
 
 
-def _dem(pieces: list[tuple[slice, slice, float]], measured_share: float = 1.0) -> Dem:
+def _dem(pieces: list[tuple[slice, slice, float]]) -> Dem:
     """Flat-topped pieces at their own heights (metres) on an otherwise empty grid."""
     height = np.full(SHAPE, np.nan)
     for rows, cols, h in pieces:
@@ -27,7 +29,8 @@ def _dem(pieces: list[tuple[slice, slice, float]], measured_share: float = 1.0) 
     return Dem(height, np.where(data, 0.01, np.nan), data.astype(np.int32), data.copy(), np.zeros(2), CELL, "camera")
 
 
-def _top(result):  # (k, 3) top vertices, their plinth flags
+def _top(result: PrintableResult) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The top vertices (k, 3) mm, their plinth and observed flags."""
     mesh = result.mesh
     n_top = result.report["top_vertices"]
     plinth = np.zeros(mesh.n_vertices, dtype=bool) if mesh.plinth is None else mesh.plinth
@@ -58,8 +61,8 @@ def test_every_piece_is_printed_in_one_solid_joined_by_a_plinth_at_base_level(pi
     # Each piece's top is present at its own height (print mm through the transform).
     z_scale, z0 = result.transform[2, 2], result.transform[2, 3]
     for rows, cols, h in pieces:
-        e = (np.array([cols.start + 5, cols.stop - 6]) * CELL)
-        n = (np.array([rows.start + 5, rows.stop - 6]) * CELL)
+        e = np.array([cols.start + 5, cols.stop - 6]) * CELL
+        n = np.array([rows.start + 5, rows.stop - 6]) * CELL
         xy = result.transform[:2, :2] @ np.array([e.mean(), n.mean()]) + result.transform[:2, 3]
         near = np.hypot(top[:, 0] - xy[0], top[:, 1] - xy[1]) < 2.0
         assert near.any() and np.allclose(top[near, 2], h * z_scale + z0, atol=1e-6)
@@ -107,3 +110,18 @@ def test_kept_pieces_and_bridges_form_one_four_connected_piece():
     assert n == 1
     assert not (strips & ~joined).any() and strips.sum() < 0.5 * (pieces[0].sum() + pieces[1].sum())
     assert not bridge_pieces(pieces[:1], 3.0).any()
+
+
+def test_a_single_pair_surface_of_two_measured_patches_prints_both_on_a_plinth():
+    sheet = sine_sheet(amp=0.03)
+    x = np.linspace(-1.0, 1.0, 121)
+    col = np.tile(np.arange(121), 81)
+    # Keep the faces over |x| > 0.4 m: two equal patches 0.8 m apart.
+    side = np.abs(x[col[sheet.faces]]).min(axis=1) > 0.4
+    mesh = Mesh(sheet.vertices, sheet.faces[side], sheet.observed)
+    result = make_printable(mesh, "solid", PARAMS, up=WORLD_UP_IN_CAMERA, footprint="measured")
+    assert_printable(result.report)
+    assert result.report["pieces"] == 2 and result.report["piece_shares"] == pytest.approx([0.5, 0.5], abs=0.05)
+    top, plinth, _ = _top(result)
+    assert plinth.any() and np.allclose(top[plinth, 2], result.report["base_thickness_mm"])
+    assert terrain_inferred_fraction(result.mesh) < 0.02

@@ -179,11 +179,12 @@ def _joined(
     plinth = cells & ~terrain
     terrain &= cells
     areas = np.array([float((p & cells).sum()) for p in pieces])
+    areas = areas[areas > 0]  # a strip that failed to join would leave its piece out: count what is printed
     info = {
         "footprint": Footprint.measured.value,
         "cells": int(cells.sum()),
         "measured_node_fraction": float(measured[cell_nodes(terrain)].mean()),
-        "pieces": len(pieces),
+        "pieces": int(areas.size),
         "piece_shares": (areas / areas.sum()).round(4).tolist(),
         "plinth_cells": int(plinth.sum()),
     }
