@@ -6,7 +6,9 @@ Run with ``make bench-ablation`` (``python -m benchmarks.ablation [--jobs N] [--
    640×480, its 5 000-sample metric at τ = 1 %): every method's mean Chamfer / coverage /
    novelty / components beside the study's table, and whether its own three methods (alpha,
    Poisson, diffusion) land within 10 % of it — the check that the protocol is the study's
-   before it judges anything.  These are the figures the README quotes.
+   before it judges anything.  Meshes are scored against 30 000 points sampled on the true
+   surface; components are counted through shared edges (the study's count).  These are the
+   figures the README quotes.
 2. **The family** (``ablation_cases.family_cases``: 6 terrain kinds × 4 mask kinds × seeds):
    mean, median and worst per method and metric, and the issue's bounds on ``default``
    (= terrain): mean Chamfer ≤ 0.009, coverage ≥ 0.92, novelty ≤ 0.04, one component on every

@@ -7,19 +7,25 @@ Protocol (the study's, paper-notes "Synthetic ground-truth ablation"):
   depths well inside its 0.05–10 m range).  A terrain is a height field ``h(x, y)`` over the
   ground coordinates of that footprint and the true depth is ``z(u, v) = CAMERA_HEIGHT_M − h``:
   every pixel sees the surface, the mask alone decides what is hidden.
-* **Reference.** The true surface is the full-resolution grid mesh of the true depth; the
-  reference cloud is that depth (hidden part included) back-projected and cleaned exactly as
-  visible clouds are (stride 2, voxel 0.006 × diagonal).  Every mesh is scored against it with
-  the study's metric (5 000 area samples, τ = 1 % of the reference diagonal).
+* **Reference.** The true surface is the full-resolution grid mesh of the true depth (hidden
+  part included); the reference is ``REFERENCE_POINTS`` = 30 000 points sampled on it
+  uniformly by area (the study: "metrics against points sampled on the true surface"; 30 000
+  is its cloud cap).  Every mesh is scored against it with the study's metric (5 000 area
+  samples, τ = 1 % of the reference diagonal).  The true surface itself then scores the
+  study's protocol floor, Chamfer 0.0067 (the study: 0.0067, coverage 0.966, novelty 0).
 * **The study's 12 cases** (:func:`study_cases`): its four height fields — a sinusoidal ridge,
   a crater (depression with a rim), ripples, a smooth step — and its three masks — a centred
   hole, a diagonal shadow, the right third of the columns missing.  The study does not publish
-  their amplitudes and sizes; ours (``STUDY_TERRAINS``) are the combination, among 100 randomly
-  drawn variants (25 per terrain, on this camera and these masks), under which the study's own
-  Poisson and diffusion fills land nearest its table (within 5 % on every metric), so the
-  protocol is checked against the study before it judges anything.  No variant of this
-  straight-down family fragments the alpha shape as much as the study's cases did (its ~780
-  components; ours 180–430 on any combination): alpha stays the one method not reproduced.
+  their amplitudes and sizes; ours (``STUDY_TERRAINS``) are the combination, among 112 variants
+  (per terrain the previous choice and 27 drawn by :func:`draw_terrain` with seeds
+  ``[999, terrain, i]``, scored on this camera,
+  these masks and this reference), under which all three of the study's own methods — alpha,
+  Poisson and diffusion — land nearest its table on Chamfer, coverage, novelty and components
+  (every metric within 7 %; components counted through shared edges, the study's count — see
+  :func:`~services.worker.pipeline.metrics.completion.topology_metrics`).  So the protocol is
+  checked against the study before it judges anything.  Two per-case figures it was not
+  chosen on agree as well: diffusion on the ridge and on the step under the band scores 0.023
+  and 0.013 (the study's protocol: 0.021 and 0.012).
 * **The family** (:func:`family_cases`): terrains of six kinds (ridge, crater, ripples, step,
   slope, rocks — amplitudes, wavelengths, positions, orientations and a regional tilt drawn per
   seed) × masks of four kinds (a hole anywhere, a shadow band at any angle, an edge band of
@@ -34,13 +40,16 @@ from typing import Any
 import numpy as np
 
 from services.worker.pipeline.completion.grid import grid_points, triangulate_grid
-from services.worker.pipeline.params import DEFAULT_PARAMS, CloudParams
-from services.worker.pipeline.pointcloud import visible_cloud
+from services.worker.pipeline.metrics.completion import sample_mesh
 from services.worker.pipeline.types import BoolArray, Float32Array, FloatArray, IntArray
 from shared.schemas import STUDY_CALIBRATION, Calibration
 
 #: Camera height above the mean ground, metres: Navcam's ~2 m mast.
 CAMERA_HEIGHT_M = 2.0
+#: Reference points sampled on the true surface (the study's cloud cap) and their seed (not the
+#: metric's sampling seed, so a mesh's samples are not the reference's).
+REFERENCE_POINTS = 30_000
+REFERENCE_SEED = 1
 TERRAINS = ("ridge", "crater", "ripples", "step")
 MASKS = ("hole", "shadow", "band")
 FAMILY_TERRAINS = (*TERRAINS, "slope", "rocks")
@@ -96,11 +105,12 @@ def _spec(kind: str, **values: float) -> Spec:
 
 #: The study's four height fields (see the module docstring for how the values were chosen).
 STUDY_TERRAINS: dict[str, Spec] = {
-    "ridge": _spec("ridge", amp=0.0914, wavelength=2.1477, phase=1.6977, theta=-0.4018, tx=-0.053, ty=0.0002),
-    "crater": _spec("crater", depth=0.2782, radius=0.4141, rim=0.0153, x0=-0.2022, y0=-0.1468, tx=-0.1303, ty=0.0567),
-    "ripples": _spec("ripples", amp=0.0474, wavelength=0.4681, theta=2.3999, amp2=0.0, theta2=0.0, tx=-0.1491,
-                     ty=-0.1158),
-    "step": _spec("step", height=0.0773, width=0.1223, offset=-0.0352, theta=0.3092, tx=-0.1019, ty=-0.126),
+    "ridge": _spec("ridge", amp=0.27815, wavelength=1.49544, phase=1.97447, theta=2.00854, tx=-0.11553, ty=-0.03056),
+    "crater": _spec("crater", depth=0.21632, radius=0.28891, rim=0.03339, x0=0.02676, y0=-0.45725, tx=-0.08946,
+                    ty=0.10349),
+    "ripples": _spec("ripples", amp=0.02393, wavelength=0.51935, theta=1.45019, amp2=0.0005, theta2=0.96342,
+                     tx=-0.14602, ty=-0.11114),
+    "step": _spec("step", height=0.18329, width=0.02164, offset=0.15915, theta=2.66042, tx=0.08435, ty=-0.01857),
 }
 #: The study's three masks: a centred disc of radius 0.3 H, a diagonal band 0.3 H wide, the
 #: right third of the columns.
@@ -130,7 +140,8 @@ class AblationCase:
         True surface, camera frame.
     surface_faces : (m, 3) int64
     reference : (R, 3) float64, metres
-        Cleaned back-projection of the whole true depth map (the hidden part included).
+        ``REFERENCE_POINTS`` points sampled by area on the whole true surface (the hidden part
+        included).
     """
 
     name: str
@@ -308,7 +319,6 @@ def make_case(
     calib: Calibration = STUDY_CALIBRATION,
     *,
     name: str | None = None,
-    cloud_params: CloudParams | None = None,
 ) -> AblationCase:
     """Build one ablation case.
 
@@ -319,8 +329,6 @@ def make_case(
         The study's camera by default (a rescaled one gives a smaller, faster case).
     name : str, optional
         Defaults to ``terrain.kind/mask.kind``.
-    cloud_params : CloudParams, optional
-        Clean-up used for the reference cloud (the pipeline's defaults).
 
     Returns
     -------
@@ -339,7 +347,7 @@ def make_case(
         mask=mask,
         surface_vertices=vertices,
         surface_faces=faces,
-        reference=visible_cloud(depth_true, calib, cloud_params or DEFAULT_PARAMS.cloud),
+        reference=sample_mesh(vertices, faces, REFERENCE_POINTS, REFERENCE_SEED),
     )
 
 

@@ -46,7 +46,8 @@ def ablation_section(data: dict[str, Any] | None, e2e: dict[str, Any] | None, im
         n_runs = sum(1 for r in data["cases"] if r["method"] != "truth")
         out += [
             f"{n_runs} runs, {data['jobs']} processes, {data['wall_seconds']:.1f} s wall "
-            "(`benchmarks/ablation.py`). Metrics against points on the true surface.",
+            "(`benchmarks/ablation.py`). Metrics against 30 000 points sampled on the true surface; CC counts "
+            "components through shared edges (the study's count, Open3D's `cluster_connected_triangles`).",
             "",
         ]
         rows = []
@@ -114,10 +115,16 @@ def _ablation_family(data: dict[str, Any]) -> list[str]:
         off = [f"{m} {k} {v['ours']:.4g} vs {v['study']:.4g}" for m, r in repro.items() for k, v in r.items()
                if not v["within"]]
         out += [
-            "The study's own methods on these cases, within 10 % of its table on every metric: "
-            + ("**yes**." if not off else "**no** — off: " + "; ".join(off) + "."),
-            "",
+            "The study's own methods on these cases, within 10 % of its table on Chamfer, coverage, novelty and "
+            "components: " + ("**yes**." if not off else "**no** — off: " + "; ".join(off) + "."),
         ]
+        alpha = data.get("summary", {}).get("alpha")
+        if alpha is not None:
+            out[-1] += (
+                f" Alpha's LCC is not reproduced ({alpha['lcc']:.3f} against the study's 0.013): the step's flat "
+                "plateaus give it few, larger pieces."
+            )
+        out += [""]
     family = data.get("family")
     if not family:
         return out
@@ -154,7 +161,11 @@ def _ablation_family(data: dict[str, Any]) -> list[str]:
 
 
 #: Family runs on seeds the method was never looked at on (``--first-seed``), written beside ablation.json.
-HELD_OUT = {"held-out": "ablation_heldout.json", "unseen": "ablation_unseen.json"}
+HELD_OUT = {
+    "held-out": "ablation_heldout.json",
+    "unseen": "ablation_unseen.json",
+    "fresh": "ablation_fresh.json",
+}
 
 
 def _held_out_lines() -> list[str]:
@@ -171,11 +182,15 @@ def _held_out_lines() -> list[str]:
             continue
         first, seeds = family["first_seed"], family["seeds"]
         vs = checks["vs_diffusion"]
+        by = {(r["case"], r["method"]): r["chamfer"] for r in family.get("cases", [])}
+        ratios = [v / by[(c, "diffusion")] for (c, m), v in by.items() if m == "terrain" and (c, "diffusion") in by]
+        mean_ratio = f", mean {np.mean(ratios):.3f}" if ratios else ""
         lines.append(
             f"- {label} seeds {first}–{first + seeds - 1} ({family['cases_count']} cases, `--first-seed {first} "
             f"--seeds {seeds}`): mean Chamfer {checks['mean_chamfer']['value']:.4f}, coverage "
             f"{checks['mean_coverage']['value']:.3f}, novelty {checks['mean_novelty']['value']:.3f}, CC worst "
-            f"{checks['components']['value']}; worst Chamfer vs diffusion {vs['value']:.3f} ({vs['worst_case']}), "
+            f"{checks['components']['value']}; Chamfer vs diffusion worst {vs['value']:.3f} ({vs['worst_case']})"
+            f"{mean_ratio}, "
             f"{len(vs['cases_over'])} case(s) over {vs['bound']}."
         )
     return ["`default` on family seeds it was not developed on:", "", *lines, ""] if lines else []

@@ -231,6 +231,27 @@ def test_edge_band_does_not_overshoot(kind, values):
     assert topology_metrics(result.mesh.vertices, result.mesh.faces)["components"] == 1
 
 
+#: Family case crater/band#21 (seeds never tuned on): a 0.36 m deep crater of radius 0.52 m sits
+#: under a bottom edge band 44 % of the height.  Its wall curves inside the band, so the trend
+#: is wrong beyond about λ; smoothing the blend weight together with the observed cells' weight
+#: of 1 carried it to ~1.5 λ (1.055 × diffusion's Chamfer).
+CRATER = {"depth": 0.35917, "radius": 0.52273, "rim": 0.01442, "x0": 0.58047, "y0": -0.4315, "tx": -0.0837,
+          "ty": -0.01437}
+
+
+def test_wide_bottom_band_over_a_crater_keeps_the_trend_within_its_reach():
+    from benchmarks import ablation_cases as ac
+
+    case = ac.make_case(
+        ac.Spec("crater", tuple((k, float(v)) for k, v in CRATER.items())),
+        ac.Spec("band", (("side", 3.0), ("fraction", 0.43921))),
+    )
+    ours, result = _chamfer(case, CompletionMethod.default)
+    theirs, _ = _chamfer(case, CompletionMethod.diffusion)
+    assert ours <= 1.05 * theirs
+    assert topology_metrics(result.mesh.vertices, result.mesh.faces)["components"] == 1
+
+
 def test_sigma_is_zero_where_observed_and_grows_into_the_band():
     from benchmarks import ablation_cases as ac
 

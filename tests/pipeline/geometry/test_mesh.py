@@ -9,6 +9,7 @@ import trimesh
 from services.worker.pipeline.geometry.mesh import (
     component_summary,
     edge_topology,
+    face_components,
     largest_component,
     signed_volume,
     terrain_inferred_fraction,
@@ -95,3 +96,23 @@ def test_edge_topology_agrees_with_trimesh(case: int) -> None:
 
 def test_edge_topology_of_no_faces() -> None:
     assert edge_topology(np.zeros((0, 3), np.int64), 4) == (False, False, 0)
+
+
+def test_components_through_edges_split_pinched_pieces():
+    # Two boxes sharing one corner vertex: one piece through vertices, two through edges.
+    v1, f1 = box((1.0, 1.0, 1.0))
+    v2, f2 = box((1.0, 1.0, 1.0), offset=1.0)
+    corner = np.flatnonzero(np.all(np.isclose(v1, [0.5, 0.5, 0.5]), axis=1))[0]
+    other = np.flatnonzero(np.all(np.isclose(v2, [0.5, -0.5, -0.5]), axis=1))[0]
+    shift = v2 + [0.0, 1.0, 1.0]  # that corner of the second box onto the first one's
+    keep = np.arange(len(v2)) != other
+    remap = np.cumsum(keep) - 1 + len(v1)
+    remap[other] = corner
+    vertices = np.concatenate([v1, shift[keep]])
+    faces = np.concatenate([f1, remap[f2]])
+    assert component_summary(faces, len(vertices)) == (1, 1.0)
+    assert component_summary(faces, len(vertices), shared="edge") == (2, 0.5)
+    labels = face_components(faces, len(vertices), shared="edge")
+    assert set(labels[: len(f1)]) == {labels[0]} and labels[-1] != labels[0]
+    with pytest.raises(ValueError, match="shared"):
+        face_components(faces, len(vertices), shared="corner")

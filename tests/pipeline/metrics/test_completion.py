@@ -92,10 +92,16 @@ def test_topology_two_pieces():
     assert labels[-1] != labels[0] and (labels[:-1] == labels[0]).all()
 
 
-def test_topology_faces_sharing_one_vertex_are_connected():
-    vertices = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [-1, 0, 0], [0, -1, 0]], dtype=float)
-    faces = np.array([[0, 1, 2], [0, 3, 4]])
-    assert topology_metrics(vertices, faces)["components"] == 1
+def test_topology_counts_components_through_shared_edges():
+    # The study's CC (Open3D's cluster_connected_triangles): two triangles touching at one
+    # corner are two pieces; a third sharing an edge with the first joins it.
+    vertices = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [-1, 0, 0], [0, -1, 0], [1, 1, 0]], dtype=float)
+    bowtie = np.array([[0, 1, 2], [0, 3, 4]])
+    t = topology_metrics(vertices, bowtie)
+    assert t["components"] == 2 and t["lcc"] == pytest.approx(0.5)
+    assert face_components(bowtie, 6).tolist() == [0, 0]  # by vertex: one piece
+    t = topology_metrics(vertices, np.r_[bowtie, [[1, 5, 2]]])
+    assert t["components"] == 2 and t["lcc"] == pytest.approx(2 / 3)
 
 
 def test_topology_empty():

@@ -294,8 +294,14 @@ def blend_fills(
     length = gradient_correlation_length(w - plane, observed, tension_cells)
     trend = plane + inpaint_residual(w - plane, observed, region, length)
     rho = np.exp(-0.5 * (ndimage.distance_transform_edt(~observed) / length) ** 2)
-    weight = np.where(observed | interpolated_cells(observed, region), 1.0, rho)
-    weight = np.maximum(ndimage.gaussian_filter(weight, length, mode="nearest"), rho)
+    weight = np.where(interpolated_cells(observed, region), 1.0, rho)
+    # Smoothed over λ among the unknown cells only (a normalised convolution), so interpolated
+    # and extrapolated cells meet without a seam while the observed cells' weight of 1 does not
+    # leak into an edge band: there the trend's weight stays ρ, its reach λ, not ~1.5 λ.
+    inside = region.astype(np.float64)
+    smoothed = ndimage.gaussian_filter(np.where(region, weight, 0.0), length, mode="nearest")
+    support = ndimage.gaussian_filter(inside, length, mode="nearest")
+    weight = np.where(region, np.maximum(smoothed / np.maximum(support, 1e-12), rho), 1.0)
     filled = trend
     if (region & (weight < 1.0 - 1e-9)).any():
         conservative = conservative_fill(w, observed, region, length)

@@ -36,7 +36,7 @@ Design (why each step):
 * The grid is triangulated as one surface; only triangles that span a depth jump larger than
   ``terrain_max_depth_ratio`` (real occlusion boundaries, where a grid mesh would hang a
   curtain from a rock to the ground far behind it) are cut, and the largest connected piece
-  is returned.
+  (faces joined through shared edges, as the topology metric counts them) is returned.
 """
 
 from __future__ import annotations
@@ -205,7 +205,7 @@ def terrain_mesh(
     keep = jump <= params.terrain_max_depth_ratio
     cut = int((~keep).sum())
     faces = faces[keep]
-    labels = face_components(faces, vertices.shape[0])
+    labels = face_components(faces, vertices.shape[0], shared="edge")
     dropped = 0
     if labels.size:
         largest = np.bincount(labels).argmax()

@@ -79,23 +79,48 @@ def signed_volume(vertices: FloatArray, faces: IntArray) -> float:
     return float(np.einsum("ij,ij->i", tri[:, 0], np.cross(tri[:, 1], tri[:, 2])).sum() / 6.0)
 
 
-def face_components(faces: IntArray, n_vertices: int) -> IntArray:
-    """Label the face-connected components of a mesh (faces sharing a vertex are connected).
+def face_components(faces: IntArray, n_vertices: int, *, shared: str = "vertex") -> IntArray:
+    """Label the connected components of a mesh's faces.
 
     Parameters
     ----------
     faces : (F, 3) int64
     n_vertices : int
+    shared : {"vertex", "edge"}
+        What connects two faces: any shared vertex (a fan of triangles touching at one corner is
+        one piece), or a shared edge (Open3D's ``cluster_connected_triangles`` and trimesh's
+        face adjacency: pieces touching only at a corner count apart — the study's component
+        count).
 
     Returns
     -------
     labels : (F,) int64
         Component id of each face, 0..k-1.
+
+    Raises
+    ------
+    ValueError
+        Unknown ``shared``.
     """
+    if shared not in ("vertex", "edge"):
+        raise ValueError(f"shared must be 'vertex' or 'edge', not {shared!r}")
     if faces.size == 0:
         return np.zeros(0, dtype=np.int64)
     check_shape(faces, ("F", 3), "faces")
     n_faces = faces.shape[0]
+    if shared == "edge":
+        # Faces listed next to each other under one sorted edge key share that edge.
+        edges = np.sort(faces[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2), axis=1).astype(np.int64)
+        keys = edges[:, 0] * max(int(n_vertices), int(faces.max()) + 1) + edges[:, 1]
+        order = np.argsort(keys, kind="stable")
+        owner = np.repeat(np.arange(n_faces), 3)[order]
+        same = keys[order][1:] == keys[order][:-1]
+        graph = sparse.coo_matrix(
+            (np.ones(int(same.sum()), dtype=np.int8), (owner[:-1][same], owner[1:][same])), shape=(n_faces, n_faces)
+        )
+        _, edge_labels = csgraph.connected_components(graph, directed=False)
+        _, face_labels = np.unique(edge_labels, return_inverse=True)
+        return face_labels.reshape(-1).astype(np.int64)
     # Bipartite face–vertex graph: two faces are connected through any shared vertex.
     rows = np.repeat(np.arange(n_faces), 3)
     graph = sparse.coo_matrix(
@@ -107,13 +132,15 @@ def face_components(faces: IntArray, n_vertices: int) -> IntArray:
     return face_labels.reshape(-1).astype(np.int64)
 
 
-def component_summary(faces: IntArray, n_vertices: int) -> tuple[int, float]:
+def component_summary(faces: IntArray, n_vertices: int, *, shared: str = "vertex") -> tuple[int, float]:
     """Count the face-connected components and the largest one's share of the faces.
 
     Parameters
     ----------
     faces : (F, 3) int64
     n_vertices : int
+    shared : {"vertex", "edge"}
+        What connects two faces (see :func:`face_components`).
 
     Returns
     -------
@@ -122,7 +149,7 @@ def component_summary(faces: IntArray, n_vertices: int) -> tuple[int, float]:
     lcc : float
         Faces in the largest component / all faces, in (0, 1]; 0 for a mesh without faces.
     """
-    labels = face_components(faces, n_vertices)
+    labels = face_components(faces, n_vertices, shared=shared)
     if labels.size == 0:
         return 0, 0.0
     counts = np.bincount(labels)

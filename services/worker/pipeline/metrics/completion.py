@@ -116,7 +116,11 @@ def completion_metrics(
 
 
 def topology_metrics(vertices: FloatArray, faces: IntArray) -> dict[str, Any]:
-    """Count vertices, faces and face-connected components.
+    """Count vertices, faces and edge-connected components (the study's CC and LCC).
+
+    Two faces are in one component when a chain of faces each sharing an *edge* with the next
+    joins them (Open3D's ``cluster_connected_triangles``, trimesh's face adjacency): an alpha
+    shape's triangles touching only at a corner are separate pieces, as the study counted them.
 
     Parameters
     ----------
@@ -126,12 +130,12 @@ def topology_metrics(vertices: FloatArray, faces: IntArray) -> dict[str, Any]:
     Returns
     -------
     metrics : dict
-        ``vertices``, ``faces``, ``components`` (ints) and ``lcc`` (faces in the largest
-        component / all faces; 0 for an empty mesh).
+        ``vertices``, ``faces``, ``components`` (ints, edge-connected) and ``lcc`` (faces in
+        the largest component / all faces; 0 for an empty mesh).
     """
     if vertices.size:
         check_shape(vertices, ("V", 3), "vertices")
-    components, lcc = component_summary(faces, vertices.shape[0])
+    components, lcc = component_summary(faces, vertices.shape[0], shared="edge")
     return {
         "vertices": int(vertices.shape[0]),
         "faces": int(faces.shape[0]),
