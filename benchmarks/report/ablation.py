@@ -163,8 +163,8 @@ def _ablation_family(data: dict[str, Any]) -> list[str]:
 #: Family runs on seeds the method was never looked at on (``--first-seed``), written beside ablation.json.
 HELD_OUT = {
     "held-out": "ablation_heldout.json",
-    "unseen": "ablation_unseen.json",
-    "fresh": "ablation_fresh.json",
+    "earlier unseen (crater/band#21, the failure the blend weight was fixed on, among them)": "ablation_unseen.json",
+    "fresh (only the band and shadow cases of 30–34 were looked at, to compare blend weights)": "ablation_fresh.json",
 }
 
 
