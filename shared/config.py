@@ -17,6 +17,8 @@ from typing import Annotated, Any, Literal
 from pydantic import Field, field_validator, model_validator
 from pydantic_settings import BaseSettings, NoDecode, SettingsConfigDict
 
+from shared.schemas.service import MAX_PAIRS_CEILING
+
 #: Celery queues: ``cpu`` for classical stereo, ``gpu`` for learned matchers (see ``shared.jobs.queue_for``).
 CPU_QUEUE = "cpu"
 GPU_QUEUE = "gpu"
@@ -37,6 +39,12 @@ class Settings(BaseSettings):
         "interactive.",
     )
     max_upload_bytes: int = Field(default=50 * 1024 * 1024, gt=0, description="Largest accepted upload, bytes.")
+    max_request_bytes: int = Field(
+        default=200 * 1024 * 1024,
+        gt=0,
+        description="Largest multipart request, bytes (every pair of a multi-pair upload together): a Navcam "
+        "pair is ~3 MB of PNG, so a full 32-pair panorama fits with room to spare.",
+    )
     max_work_pixels: int = Field(
         default=1_400_000,
         gt=0,
@@ -80,7 +88,8 @@ class Settings(BaseSettings):
 
     # --- service --------------------------------------------------------------------------
     redis_url: str = Field(
-        default="redis://127.0.0.1:6379/0", description="Celery broker and job store (Celery keeps no results)."
+        default="redis://127.0.0.1:6379/0",
+        description="Celery broker and job store (Celery keeps results only of multi-pair jobs' pair tasks).",
     )
     artifact_dir: Path = Field(default=Path("var/artifacts"), description="Local artifact store root.")
     api_host: str = Field(default="127.0.0.1")
@@ -138,6 +147,30 @@ class Settings(BaseSettings):
     s3_region: str | None = Field(default=None, description="Region of the bucket.")
     work_dir: Path | None = Field(default=None, description="Worker scratch directory; None = the system temp dir.")
     max_calibration_bytes: int = Field(default=64 * 1024, gt=0, description="Largest calibration JSON, bytes.")
+    max_camera_model_bytes: int = Field(
+        default=256 * 1024,
+        gt=0,
+        description="Largest uploaded camera model (model JSON, raw-image record or PDS3 label), bytes: a full "
+        "PDS3 label is ~60 KB.",
+    )
+    max_pairs_per_job: int = Field(
+        default=32,
+        ge=1,
+        le=MAX_PAIRS_CEILING,
+        description="Most stereo pairs one job may fuse (named clocks, every pair at a position, or uploads); more "
+        "are refused with `too_many_pairs`.  32 covers a full Navcam 360° panorama twice over while one job's "
+        "points (~1 M per pair after decimation) stay within a worker's memory.",
+    )
+    result_backend_url: str | None = Field(
+        default=None,
+        description="Celery result backend of multi-pair jobs (the chord that fuses the pairs counts their "
+        "results there); None = `redis_url`.",
+    )
+    result_expires_s: int = Field(
+        default=24 * 3600,
+        gt=0,
+        description="How long Celery keeps a pair task's (tiny) result: longer than any job's pairs take.",
+    )
     max_json_body_bytes: int = Field(default=64 * 1024, gt=0, description="Largest JSON request body, bytes.")
     sse_poll_s: float = Field(default=0.5, gt=0, description="How often the event stream re-reads a job.")
     api_keys: Annotated[list[str], NoDecode] = Field(
@@ -195,8 +228,10 @@ def celery_config(settings: Settings) -> dict[str, Any]:
         "broker_url": settings.redis_url,
         "broker_connection_retry_on_startup": True,
         "broker_transport_options": {"visibility_timeout": settings.visibility_timeout_s},
-        # Job state lives in the job store; Celery results would be a second, unread copy.
-        "result_backend": None,
+        # Job state lives in the job store.  Results are kept only by the tasks that opt in (the
+        # pair tasks of a multi-pair job): a chord's callback fires when its header's results are in.
+        "result_backend": settings.result_backend_url or settings.redis_url,
+        "result_expires": settings.result_expires_s,
         "task_ignore_result": True,
         "task_serializer": "json",
         "accept_content": ["json"],

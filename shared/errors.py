@@ -374,6 +374,30 @@ class QuotaExceededError(MarsprintError):
     code = "quota_exceeded"
 
 
+class TooManyPairsError(InvalidRequestError):
+    """A multi-pair job names (or its position holds) more stereo pairs than ``max_pairs_per_job``."""
+
+    code = "too_many_pairs"
+
+
+class CameraModelRequiredError(InputError):
+    """A pair of a multi-pair job has no camera model and none can be substituted (no common frame)."""
+
+    code = "camera_model_required"
+
+
+class RoverPositionAmbiguousError(InputError):
+    """``all_at_position`` without ``sclk`` on a sol the rover stood at several positions (each is named)."""
+
+    code = "rover_position_ambiguous"
+
+
+class AllPairsFailedError(PipelineError):
+    """Every pair of a multi-pair job failed (the detail names each pair's code)."""
+
+    code = "all_pairs_failed"
+
+
 class JobNotFoundError(MarsprintError):
     """No job has that id (unknown, malformed, expired, or another key's)."""
 

@@ -42,6 +42,7 @@ from shared.schemas import (
     JobOptions,
     JobPublic,
     JobStatus,
+    RoverPairsSource,
     RoverSource,
     TaskInputs,
 )
@@ -97,7 +98,9 @@ class JobRecord(BaseModel):
     cancel_requested: bool = False
     options: JobOptions = Field(default_factory=JobOptions)
     inputs: TaskInputs | None = None
-    source: RoverSource | None = None
+    source: RoverSource | RoverPairsSource | None = None
+    #: Pairs of a multi-pair job (0 for one pair or a DEM); their states are in shared.pairs.
+    pair_count: int = 0
     error_code: str | None = None
     error_detail: str | None = None
     artifacts: list[StoredArtifact] = Field(default_factory=list)
@@ -323,6 +326,10 @@ class JobStore:
             fields["artifacts"] = [a.model_dump() for a in artifacts]
         fence = ("attempts", attempt) if attempt is not None else None if lease is None else ("lease", lease)
         return self._apply(job_id, "queued,running", fields, fence=fence)
+
+    def annotate(self, job_id: str, *, attempt: int, **fields: Any) -> bool:
+        """Set plain fields (``pair_count``…) of a running job, fenced by ``attempt``."""
+        return self._apply(job_id, "running", fields, fence=("attempts", attempt))
 
     def request_cancel(self, job_id: str) -> JobRecord | None:
         """Cancel a queued job now, or flag a running one; the record after, None when unknown."""

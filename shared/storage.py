@@ -5,12 +5,15 @@ Both backends address objects by ``(job_id, name)`` only.  ``job_id`` must be a 
 or key outside the job's own directory.  Layout (local root or bucket prefix)::
 
     <job_id>/<artifact name>          published artifacts (printable.stl, metrics.json, ...)
-    <job_id>/inputs/<input name>      uploaded inputs (left.png, right.png, calibration.json)
+    <job_id>/inputs/<input name>      uploaded inputs (left.png, right.png, calibration.json, pair01_left.png…)
+    <job_id>/scratch/pair-NN.npz      a multi-pair job's per-pair points, kept between the pair tasks and
+                                      the fusion (removed when the job finishes)
 """
 
 from __future__ import annotations
 
 import os
+import re
 import shutil
 import tempfile
 import time
@@ -20,7 +23,24 @@ from typing import IO, Any, Protocol
 
 from shared.config import Settings
 from shared.errors import ArtifactMissingError, StorageError
-from shared.schemas import ARTIFACT_MEDIA_TYPES, INPUT_NAMES
+from shared.schemas import ARTIFACT_MEDIA_TYPES, MAX_PAIRS_CEILING, is_input_name
+
+_SCRATCH_DIR = "scratch"
+
+
+def scratch_name(index: int) -> str:
+    """Return the name of pair ``index``'s points (``FramePoints`` npz) in its job's scratch area."""
+    if not 0 <= index < MAX_PAIRS_CEILING:
+        raise ValueError(f"pair index {index} outside 0..{MAX_PAIRS_CEILING - 1}")
+    return f"{_SCRATCH_DIR}/pair-{index:02d}.npz"
+
+
+_SCRATCH_NAME = re.compile(rf"^{_SCRATCH_DIR}/pair-(\d{{2}})\.npz$")
+
+
+def _is_scratch_name(name: str) -> bool:
+    match = _SCRATCH_NAME.match(name)
+    return match is not None and int(match.group(1)) < MAX_PAIRS_CEILING
 
 
 def canonical_job_id(job_id: str) -> str:
@@ -38,7 +58,7 @@ def canonical_job_id(job_id: str) -> str:
 
 
 def relative_key(job_id: str, name: str) -> str:
-    """Return ``"<job_id>/<name>"`` or ``"<job_id>/inputs/<name>"`` for a fixed name.
+    """Return ``"<job_id>/<name>"``, ``"<job_id>/inputs/<name>"`` (inputs) for a fixed name.
 
     Raises
     ------
@@ -48,9 +68,11 @@ def relative_key(job_id: str, name: str) -> str:
     canonical_job_id(job_id)
     if name in ARTIFACT_MEDIA_TYPES:
         return f"{job_id}/{name}"
-    if name in INPUT_NAMES:
+    if is_input_name(name):
         return f"{job_id}/inputs/{name}"
-    raise ValueError(f"{name!r} is not an artifact or input name")
+    if _is_scratch_name(name):
+        return f"{job_id}/{name}"
+    raise ValueError(f"{name!r} is not an artifact, input or scratch name")
 
 
 def media_type(name: str) -> str:
@@ -96,6 +118,10 @@ class ArtifactStore(Protocol):
 
     def delete_job(self, job_id: str) -> None:
         """Remove every object of the job."""
+        ...
+
+    def delete_scratch(self, job_id: str) -> None:
+        """Remove the job's scratch area (a multi-pair job's per-pair points)."""
         ...
 
 
@@ -177,6 +203,10 @@ class LocalArtifactStore:
     def delete_job(self, job_id: str) -> None:
         """Remove the job's directory."""
         shutil.rmtree(self.root / canonical_job_id(job_id), ignore_errors=True)
+
+    def delete_scratch(self, job_id: str) -> None:
+        """Remove the job's scratch directory."""
+        shutil.rmtree(self.root / canonical_job_id(job_id) / _SCRATCH_DIR, ignore_errors=True)
 
     def prune(self, older_than_s: float, *, now: float | None = None) -> list[str]:
         """Delete job directories not modified for ``older_than_s`` seconds; return their ids.
@@ -310,7 +340,13 @@ class S3ArtifactStore:
 
     def delete_job(self, job_id: str) -> None:
         """Delete every key under the job's prefix."""
-        prefix = self.key(job_id, "metrics.json").rsplit("/", 1)[0] + "/"
+        self._delete_prefix(self.key(job_id, "metrics.json").rsplit("/", 1)[0] + "/")
+
+    def delete_scratch(self, job_id: str) -> None:
+        """Delete the keys of the job's scratch area."""
+        self._delete_prefix(self.key(job_id, scratch_name(0)).rsplit("/", 1)[0] + "/")
+
+    def _delete_prefix(self, prefix: str) -> None:
         paginator = self.client.get_paginator("list_objects_v2")
         pages = self._call("list", prefix, lambda: list(paginator.paginate(Bucket=self.bucket, Prefix=prefix)))
         for page in pages:

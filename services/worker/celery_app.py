@@ -27,7 +27,7 @@ from shared.storage import LocalArtifactStore, store_from_settings
 logger = logging.getLogger("marsprint.worker")
 
 settings = get_settings()
-app = Celery("marsprint", include=["services.worker.tasks"])
+app = Celery("marsprint", include=["services.worker.tasks", "services.worker.pair_tasks"])
 app.config_from_object(celery_config(settings))
 
 
@@ -127,6 +127,12 @@ def _send_dispatch(payload: dict[str, Any], queue: str, job_id: str, dispatch: i
     app.send_task(TASK_NAME, args=[payload], kwargs={"dispatch": dispatch}, queue=queue, task_id=job_id)
 
 
+def _resend_pair(state: Any, queue: str) -> None:
+    from services.worker.pair_tasks import resend_pair
+
+    resend_pair(app, state, queue)
+
+
 @signals.worker_ready.connect  # type: ignore[untyped-decorator]
 def _start_heartbeat(sender: Any = None, **_: Any) -> None:
     global _heartbeat
@@ -140,7 +146,9 @@ def _start_heartbeat(sender: Any = None, **_: Any) -> None:
         "instance": INSTANCE,
     }
     jobs = JobStore.from_settings(settings)
-    leases = LeaseKeeper(jobs, INSTANCE, settings.job_lease_s, settings.worker_heartbeat_s, send=_send_dispatch)
+    leases = LeaseKeeper(
+        jobs, INSTANCE, settings.job_lease_s, settings.worker_heartbeat_s, send=_send_dispatch, send_pair=_resend_pair
+    )
     _heartbeat = Heartbeat(
         jobs, name, info, settings.worker_heartbeat_s, housekeeping=prune_artifacts, on_beat=leases.tick
     )

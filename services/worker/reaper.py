@@ -27,6 +27,7 @@ from typing import Any
 import redis
 
 from shared.jobs import AttemptSuperseded, Claim, JobRecord, JobStore
+from shared.pairs import PairState, PairStore, pair_store
 from shared.schemas import TaskPayload
 
 logger = logging.getLogger("marsprint.worker")
@@ -83,7 +84,11 @@ class LeaseKeeper:
     send : SendFn
         Hands a message to the broker.
     active : callable
-        Returns the ids of the jobs this worker runs now (default :func:`active_job_ids`).
+        Returns the ids of the jobs this worker runs now (default :func:`active_job_ids`); pair
+        tasks of multi-pair jobs among them (ids ``<job>:pair:<n>``) renew their pair's lease.
+    send_pair : callable, optional
+        ``send_pair(state, queue)`` re-sends a requeued pair into its chord
+        (``pair_tasks.resend_pair``); None leaves lapsed pairs alone (tests of jobs only).
     """
 
     def __init__(
@@ -94,9 +99,11 @@ class LeaseKeeper:
         period_s: float,
         send: SendFn,
         active: Callable[[], Iterable[str]] = active_job_ids,
+        send_pair: Callable[[PairState, str], None] | None = None,
     ) -> None:
         self.jobs, self.holder, self.lease_s, self.period_s = jobs, holder, lease_s, period_s
         self.send, self.active = send, active
+        self.pairs, self.send_pair = pair_store(jobs), send_pair
         # Reaping starts only after a full lease of reaching Redis: after an outage (Redis down,
         # this host cut off) every live worker gets one lease period to renew before anyone
         # takes a lapse for a death.
@@ -105,8 +112,11 @@ class LeaseKeeper:
     def tick(self) -> list[tuple[str, int]]:
         """Renew, then reap; return the ``(job id, dispatch)`` pairs this call requeued."""
         try:
-            for job_id in self.active():
-                self.jobs.renew(job_id, self.holder, self.lease_s)
+            for task_id in self.active():
+                if PairStore.parse_member(task_id) is not None:
+                    self.pairs.renew(task_id, self.holder, self.lease_s)
+                else:
+                    self.jobs.renew(task_id, self.holder, self.lease_s)
             now = time.monotonic()
             if self._reachable_since is None:
                 self._reachable_since = now
@@ -121,11 +131,38 @@ class LeaseKeeper:
             for record, dispatch in self.jobs.undispatched(2 * self.period_s):
                 logger.warning("job %s: requeued message not confirmed; sending dispatch %d again", record.id, dispatch)
                 self._send(record, dispatch)
+            if self.send_pair is not None:
+                self._requeue_pairs()
             return requeued
         except redis.RedisError as exc:
             self._reachable_since = None
             logger.warning("lease upkeep failed: %s", exc)
             return []
+
+    def _requeue_pairs(self) -> None:
+        # A lapsed pair lost its worker: back to queued (dispatch + 1), re-sent into its chord.
+        for state in self.pairs.reap():
+            logger.warning(
+                "job %s pair %d: its worker's lease lapsed; requeued as dispatch %d",
+                state.payload.job_id,
+                state.payload.index,
+                state.dispatch,
+            )
+            self._send_pair(state)
+        for state in self.pairs.undispatched(2 * self.period_s):
+            self._send_pair(state)
+
+    def _send_pair(self, state: PairState) -> None:
+        job_id, index = str(state.payload.job_id), state.payload.index
+        record = self.jobs.get(job_id)
+        if self.send_pair is None or record is None:
+            return
+        try:
+            self.send_pair(state, record.queue)
+        except Exception as exc:  # noqa: BLE001 - the outbox retries at a later beat
+            logger.warning("job %s pair %d: could not re-send: %s", job_id, index, exc)
+            return
+        self.pairs.dispatched(job_id, index)
 
     def _send(self, record: JobRecord, dispatch: int) -> None:
         try:

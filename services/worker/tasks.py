@@ -25,7 +25,7 @@ from shared.config import Settings, get_settings
 from shared.errors import CancelledError, InputError, InvalidTaskPayloadError, StorageError
 from shared.jobs import TASK_NAME, AttemptSuperseded, JobStore, StoredArtifact
 from shared.report import MetricsReport
-from shared.schemas import ARTIFACT_MEDIA_TYPES, ErrorResponse, JobKind, JobStatus, TaskPayload
+from shared.schemas import ARTIFACT_MEDIA_TYPES, ErrorResponse, JobKind, JobStatus, RoverSource, TaskPayload
 from shared.storage import ArtifactStore, store_from_settings
 
 logger = logging.getLogger("marsprint.worker")
@@ -128,6 +128,12 @@ def run_job(
         jobs.finish(job_id, JobStatus.failed, error=bad)
         return {"job_id": job_id, "status": JobStatus.failed.value, "error": bad.code}
     job_id = str(task.job_id)
+    if task.multi_pair:
+        from services.worker import pair_tasks
+
+        return pair_tasks.plan_job(
+            task, worker=worker, dispatch=dispatch, settings=settings, jobs=jobs, store=store, celery=app
+        )
     if dispatch is None:
         record, attempt = jobs.start(job_id, worker), None
     else:
@@ -199,20 +205,36 @@ def _run_pipeline(
     ctx = prepare.run_context(
         settings, task.options, out_dir, progress=hooks.progress, should_cancel=hooks.should_cancel
     )
-    if task.kind is JobKind.rover and task.source is not None:
+    if task.kind is JobKind.rover and isinstance(task.source, RoverSource):
         job = prepare.fetch_rover_pair(
             task.source, settings, out_dir / "source", progress=hooks.progress, should_cancel=hooks.should_cancel
         )
         return run.reconstruct(job, ctx)
-    if task.inputs is None:
+    inputs = task.inputs
+    if inputs is None:
         raise InputError("upload job without stored inputs")
     job_id = str(task.job_id)
     hooks.progress("inputs", 0.0)
-    left = store.fetch(job_id, task.inputs.left, tmp / task.inputs.left)
-    right = store.fetch(job_id, task.inputs.right, tmp / task.inputs.right)
+    if task.kind is JobKind.dem and inputs.dem is not None:
+        import importlib
+
+        dem_job: Any = importlib.import_module("services.worker.pipeline.dem_job")
+        load_dem: Any = importlib.import_module("services.worker.pipeline.inputs").load_dem
+        dem = load_dem(store.fetch(job_id, inputs.dem, tmp / inputs.dem), max_pixels=settings.max_image_pixels)
+        report: MetricsReport = dem_job.print_dem_job(dem, ctx, source={"kind": "dem upload"})
+        return report
+    if inputs.left is None or inputs.right is None:
+        raise InputError("upload job without a stored pair")
+    left = store.fetch(job_id, inputs.left, tmp / inputs.left)
+    right = store.fetch(job_id, inputs.right, tmp / inputs.right)
+    if inputs.left_model is not None and inputs.right_model is not None:
+        # A raw pair with its camera models: rectified first, as a rover pair is.
+        lm = store.fetch(job_id, inputs.left_model, tmp / inputs.left_model)
+        rm = store.fetch(job_id, inputs.right_model, tmp / inputs.right_model)
+        return run.reconstruct(prepare.load_raw_pair(left, right, lm, rm, settings), ctx)
     calib = None
-    if task.inputs.calibration is not None:
-        calib = store.fetch(job_id, task.inputs.calibration, tmp / task.inputs.calibration)
+    if inputs.calibration is not None:
+        calib = store.fetch(job_id, inputs.calibration, tmp / inputs.calibration)
     return run.reconstruct(prepare.load_pair(left, right, calib, settings), ctx)
 
 

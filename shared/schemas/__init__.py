@@ -3,7 +3,8 @@
 Two modules by concern: :mod:`~shared.schemas.options` (what a user may set for one
 reconstruction: ``JobOptions``, ``Calibration`` and their enums) and
 :mod:`~shared.schemas.service` (the job service's contract: ``JobCreate``/``JobUpload``,
-``JobPublic``, ``TaskPayload``, …).  The metrics report is :mod:`shared.report`.  Task payloads are
+``JobPublic``, …) and :mod:`~shared.schemas.tasks` (the Celery messages: ``TaskPayload``,
+``PairTaskPayload``).  The metrics report is :mod:`shared.report`.  Task payloads are
 sent as ``model_dump(mode="json")`` and re-validated with ``model_validate`` on the worker side.
 """
 
@@ -23,6 +24,7 @@ from shared.schemas.service import (
     IMAGE_KINDS,
     INPUT_NAMES,
     JOB_STAGES,
+    MAX_PAIRS_CEILING,
     ArtifactLink,
     ErrorResponse,
     HealthStatus,
@@ -33,12 +35,20 @@ from shared.schemas.service import (
     JobsPage,
     JobStatus,
     JobUpload,
+    PairProgress,
     ReadyStatus,
     RoverCamera,
     RoverMission,
+    RoverPairsSource,
     RoverSource,
+)
+from shared.schemas.tasks import (
+    PairInputs,
+    PairTaskPayload,
     TaskInputs,
     TaskPayload,
+    is_input_name,
+    pair_input_name,
 )
 
 __all__ = [
@@ -52,6 +62,7 @@ __all__ = [
     "IMAGE_KINDS",
     "INPUT_NAMES",
     "JOB_STAGES",
+    "MAX_PAIRS_CEILING",
     "JobCreate",
     "JobKind",
     "JobLinks",
@@ -61,14 +72,20 @@ __all__ = [
     "JobUpload",
     "JobsPage",
     "OutputFormat",
+    "PairInputs",
+    "PairProgress",
+    "PairTaskPayload",
     "PrintMode",
     "RAW_FRAMES_DEPTH_MAX_M",
     "ReadyStatus",
     "RoverCamera",
     "RoverMission",
+    "RoverPairsSource",
     "RoverSource",
     "STUDY_CALIBRATION",
     "StereoMethod",
     "TaskInputs",
     "TaskPayload",
+    "is_input_name",
+    "pair_input_name",
 ]

@@ -1,8 +1,8 @@
-"""The job service's schemas: requests, job records, task payloads (the HTTP and Celery contract).
+"""The job service's schemas: requests and job records (the HTTP contract).
 
 One module, one family of names: ``JobCreate``/``JobUpload`` (requests), ``JobPublic`` and its
-links (records), ``TaskPayload`` (the Celery message, sent as ``model_dump(mode="json")`` and
-re-validated with ``model_validate`` on the worker side).  What a user may set for a job
+links (records); the Celery messages built from them (``TaskPayload``, ``PairTaskPayload``) are
+:mod:`shared.schemas.tasks`.  What a user may set for a job
 (``JobOptions``, ``Calibration``) is :mod:`shared.schemas.options`; the metrics report is
 :mod:`shared.report`.
 """
@@ -12,7 +12,6 @@ from __future__ import annotations
 from datetime import datetime
 from enum import StrEnum
 from typing import Annotated, Any
-from uuid import UUID
 
 from pydantic import (
     BaseModel,
@@ -20,7 +19,6 @@ from pydantic import (
     ConfigDict,
     Field,
     WithJsonSchema,
-    field_validator,
     model_validator,
 )
 
@@ -44,6 +42,8 @@ ARTIFACT_MEDIA_TYPES: dict[str, str] = {
     "depth.npy": "application/octet-stream",
     "visible_points.ply": "application/octet-stream",
     "completed.ply": "application/octet-stream",
+    # the fused height grid of a multi-pair or DEM job (height, sigma, sample count)
+    "dem.tif": "image/tiff",
 }
 
 #: Image kinds the API accepts, as (file extension, media type); sniffed from magic bytes.
@@ -53,7 +53,8 @@ IMAGE_KINDS: dict[str, str] = {"png": "image/png", "jpg": "image/jpeg", "tif": "
 INPUT_NAMES: frozenset[str] = frozenset(
     {f"{eye}.{ext}" for eye in ("left", "right") for ext in IMAGE_KINDS} | {"calibration.json"}
 )
-
+#: Most pairs one job may name, whatever ``Settings.max_pairs_per_job`` says (bounds stored names).
+MAX_PAIRS_CEILING = 64
 #: Stereo methods that run on the ``gpu`` queue when a GPU worker is alive.
 GPU_STEREO_METHODS: frozenset[StereoMethod] = frozenset(
     {StereoMethod.raft, StereoMethod.raft_realtime, StereoMethod.psmnet}
@@ -80,6 +81,8 @@ class JobKind(StrEnum):
 
     upload = "upload"
     rover = "rover"
+    #: an uploaded GeoTIFF DEM, printed directly (no stereo)
+    dem = "dem"
 
 
 class RoverMission(StrEnum):
@@ -133,6 +136,55 @@ class RoverSource(BaseModel):
     camera: RoverCamera = Field(default=RoverCamera.navcam, description="Stereo camera.")
 
 
+_Sclk = Annotated[str, BeforeValidator(_sclk_to_str), Field(pattern=_SCLK)]
+
+
+class RoverPairsSource(BaseModel):
+    """Several stereo pairs of one sol, fused into one terrain: named clocks, or every pair at a position."""
+
+    model_config = ConfigDict(
+        extra="forbid",
+        frozen=True,
+        json_schema_extra={
+            "examples": [
+                {"mission": "m2020", "sol": 395, "camera": "navcam", "sclks": ["702014201", "702014300"]},
+                {"mission": "m2020", "sol": 395, "camera": "navcam", "all_at_position": True, "sclk": "702014201"},
+            ]
+        },
+    )
+
+    mission: RoverMission = Field(description="Mission: Curiosity (`msl`) or Perseverance (`m2020`).")
+    sol: int = Field(ge=0, le=20_000, description="Mars solar day of the pairs.", examples=[395])
+    camera: RoverCamera = Field(default=RoverCamera.navcam, description="Stereo camera.")
+    sclks: list[_Sclk] | None = Field(
+        default=None,
+        min_length=1,
+        description="Spacecraft clocks of the pairs (distinct; at most `max_pairs_per_job`, see /v1/limits).",
+    )
+    all_at_position: bool = Field(
+        default=False,
+        description="Every stereo pair of the camera taken at the rover's position (site/drive) on that sol, "
+        "found in the raw-image listing; the position is that of the pair at `sclk`, or the sol's only one.",
+    )
+    sclk: _Sclk | None = Field(
+        default=None, description="With `all_at_position`: a clock whose pair fixes the rover position."
+    )
+
+    @model_validator(mode="after")
+    def _one_selection(self) -> RoverPairsSource:
+        if (self.sclks is None) == (not self.all_at_position):
+            raise ValueError("name the pairs with `sclks`, or set `all_at_position` (not both)")
+        if self.sclk is not None and not self.all_at_position:
+            raise ValueError("`sclk` fixes the position of `all_at_position`; with `sclks` leave it out")
+        if self.sclks is not None and len(set(self.sclks)) != len(self.sclks):
+            raise ValueError("`sclks` names a clock twice")
+        return self
+
+    def pair(self, sclk: str) -> RoverSource:
+        """Return the single-pair source of one clock of this request."""
+        return RoverSource(mission=self.mission, sol=self.sol, sclk=sclk, camera=self.camera)
+
+
 class JobCreate(BaseModel):
     """JSON body of ``POST /v1/jobs`` for a rover pair (uploads use multipart, see ``JobUpload``)."""
 
@@ -148,8 +200,14 @@ class JobCreate(BaseModel):
         },
     )
 
-    source: RoverSource = Field(description="The rover pair to fetch.")
+    source: RoverSource | RoverPairsSource = Field(
+        description="The rover pair to fetch, or several pairs of one sol (fused into one terrain)."
+    )
     options: JobOptions = Field(default_factory=JobOptions, description="Reconstruction choices.")
+
+
+#: An optional multipart file part (documented as a binary string; absent when not sent).
+_File = Annotated[bytes | None, WithJsonSchema({"type": "string", "format": "binary"})]
 
 
 class JobUpload(JobOptions):
@@ -174,12 +232,28 @@ class JobUpload(JobOptions):
         }
     )
 
-    left: bytes = Field(description="Left rectified image (PNG, JPEG or TIFF).")
-    right: bytes = Field(description="Right rectified image, same size as the left.")
-    calibration: bytes | None = Field(
+    left: _File = Field(
+        default=None,
+        description="Left image (PNG, JPEG or TIFF): rectified, or raw with `left_model`.  Required unless `dem` "
+        "is sent; repeat `left`, `right`, `left_model`, `right_model` in order for several pairs (each pair "
+        "then needs its camera models, and they are fused into one terrain).",
+    )
+    right: _File = Field(default=None, description="Right image, same size as its left.")
+    calibration: _File = Field(
         default=None,
         description="Calibration JSON (file or text field): fx, fy, cx, cy, baseline_m, width, height. "
         "Without it the study's fixed camera is assumed and sizes are relative.",
+    )
+    left_model: _File = Field(
+        default=None,
+        description="Camera model of the left image: CAHV/CAHVOR/CAHVORE JSON (ours or a raw-image record) or "
+        "a PDS3 label; the raw pair is rectified with it.",
+    )
+    right_model: _File = Field(default=None, description="Camera model of the right image.")
+    dem: _File = Field(
+        default=None,
+        description="A GeoTIFF DEM (heights in metres) to print directly, instead of images; pick the ground "
+        "with `region` and `footprint`.",
     )
 
 
@@ -276,6 +350,26 @@ _JOB_EXAMPLE: dict[str, Any] = {
 }
 
 
+class PairProgress(BaseModel):
+    """One stereo pair of a multi-pair job: where it is, and why it failed (the job goes on without it)."""
+
+    model_config = ConfigDict(
+        frozen=True,
+        json_schema_extra={
+            "examples": [{"index": 0, "label": "sclk 702014201", "status": "running", "stage": "stereo", "percent": 40}]
+        },
+    )
+
+    index: int = Field(ge=0, description="Position of the pair in the request.")
+    label: str = Field(description="What names the pair: its spacecraft clock, or `upload pair N`.")
+    status: JobStatus = Field(description="The pair's own state; `failed` pairs are skipped by the fusion.")
+    stage: str | None = Field(default=None, description="Stage the pair is in or last reached.")
+    percent: float = Field(ge=0, le=100, description="Progress of this pair, percent.")
+    attempts: int = Field(default=0, ge=0, description="Times a worker started it (above 1 after a worker died).")
+    worker: str | None = Field(default=None, description="Worker running or last running it.")
+    error: ErrorResponse | None = Field(default=None, description="Why the pair failed.")
+
+
 class JobPublic(BaseModel):
     """A job as clients see it: status, progress, timestamps, error and artifact links."""
 
@@ -294,8 +388,15 @@ class JobPublic(BaseModel):
     updated_at: datetime = Field(description="Last change of the record (UTC).")
     cancel_requested: bool = Field(description="A cancel was asked for; the worker stops at the next stage.")
     options: JobOptions = Field(description="The options the job runs with.")
-    source: RoverSource | None = Field(default=None, description="The rover pair, for rover jobs.")
+    source: RoverSource | RoverPairsSource | None = Field(
+        default=None, description="The rover pair or pairs, for rover jobs."
+    )
     error: ErrorResponse | None = Field(default=None, description="Why it failed or was cancelled.")
+    pairs: list[PairProgress] | None = Field(
+        default=None,
+        description="Multi-pair jobs: each pair's progress (the job's `percent` aggregates them; the fusion "
+        "and print follow when every pair is done).",
+    )
     artifacts: list[ArtifactLink] = Field(description="Published artifacts (filled when it succeeds).")
     links: JobLinks = Field(description="Related resources.")
 
@@ -335,40 +436,3 @@ class ReadyStatus(BaseModel):
     redis: bool = Field(description="Redis answered a PING.")
     workers: int = Field(ge=0, description="Workers whose heartbeat is current.")
     queues: list[str] = Field(description="Queues those workers consume.")
-
-
-class TaskInputs(BaseModel):
-    """Stored input names of an upload job (members of ``INPUT_NAMES``)."""
-
-    model_config = ConfigDict(extra="forbid", frozen=True)
-
-    left: str = Field(description="Stored name of the left image.")
-    right: str = Field(description="Stored name of the right image.")
-    calibration: str | None = Field(default=None, description="Stored name of the calibration JSON.")
-
-    @field_validator("left", "right", "calibration")
-    @classmethod
-    def _fixed_name(cls, v: str | None) -> str | None:
-        if v is not None and v not in INPUT_NAMES:
-            raise ValueError(f"{v!r} is not a stored input name")
-        return v
-
-
-class TaskPayload(BaseModel):
-    """What the API sends the worker (``model_dump(mode="json")``; the worker re-validates)."""
-
-    model_config = ConfigDict(extra="forbid", frozen=True)
-
-    job_id: UUID = Field(description="The job's id.")
-    kind: JobKind
-    options: JobOptions
-    inputs: TaskInputs | None = None
-    source: RoverSource | None = None
-
-    @model_validator(mode="after")
-    def _inputs_match_kind(self) -> TaskPayload:
-        if self.kind is JobKind.upload and self.inputs is None:
-            raise ValueError("an upload job needs inputs")
-        if self.kind is JobKind.rover and self.source is None:
-            raise ValueError("a rover job needs a source")
-        return self

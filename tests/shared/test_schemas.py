@@ -58,9 +58,11 @@ def test_job_create_defaults_options():
 
 def test_job_upload_documents_files_and_every_option():
     schema = JobUpload.model_json_schema()
-    assert schema["properties"]["left"]["format"] == "binary"
+    for part in ("left", "right", "calibration", "left_model", "right_model", "dem"):
+        assert schema["properties"][part]["format"] == "binary"
     assert set(JobOptions.model_fields) <= set(schema["properties"])
-    assert set(schema["required"]) == {"left", "right"}
+    # left/right are required unless a DEM is sent: the route checks that, the schema cannot.
+    assert not schema.get("required")
 
 
 def test_task_inputs_only_take_fixed_names():

@@ -26,10 +26,13 @@ from services.api.app.errors import describe_validation_errors
 from shared.config import Settings
 from shared.errors import (
     CalibrationError,
+    CameraModelError,
+    CameraModelRequiredError,
     ImageFormatError,
     ImageSizeMismatchError,
     ImageTooLargeError,
     InvalidRequestError,
+    TooManyPairsError,
     UploadTooLargeError,
 )
 from shared.schemas import Calibration, JobCreate, JobOptions
@@ -42,7 +45,7 @@ _MAGIC: tuple[tuple[bytes, str], ...] = (
     (b"MM\x00*", "tif"),
 )
 _PIL_FORMAT = {"png": "PNG", "jpg": "JPEG", "tif": "TIFF"}
-_FILE_FIELDS = ("left", "right", "calibration")
+_FILE_FIELDS = ("left", "right", "calibration", "left_model", "right_model", "dem")
 #: Multipart framing and the small option fields on top of the files themselves.
 _FORM_OVERHEAD_BYTES = 256 * 1024
 
@@ -57,15 +60,43 @@ class ImageInfo:
 
 
 @dataclass(frozen=True)
-class UploadRequest:
-    """A checked upload: image bytes, their kinds, the calibration and the options."""
+class UploadedModel:
+    """A camera model as uploaded: its bytes and the kind it is stored as (``json`` or ``lbl``)."""
+
+    data: bytes
+    ext: str
+
+
+@dataclass(frozen=True)
+class UploadedPair:
+    """One further pair of a multi-pair upload (each has its camera models)."""
 
     left: bytes
     right: bytes
     left_info: ImageInfo
     right_info: ImageInfo
+    left_model: UploadedModel
+    right_model: UploadedModel
+
+
+@dataclass(frozen=True)
+class UploadRequest:
+    """A checked upload: image bytes, their kinds, the calibration and the options.
+
+    A multi-pair upload fills ``pairs`` (every pair, the first included); a DEM upload fills
+    ``dem`` and leaves the images empty.
+    """
+
+    left: bytes
+    right: bytes
+    left_info: ImageInfo | None
+    right_info: ImageInfo | None
     calibration: bytes | None
     options: JobOptions
+    left_model: UploadedModel | None = None
+    right_model: UploadedModel | None = None
+    pairs: tuple[UploadedPair, ...] = ()
+    dem: bytes | None = None
 
 
 def sniff_image(data: bytes, name: str) -> str:
@@ -219,27 +250,63 @@ def _option_fields(form: Any) -> dict[str, Any]:
     return fields
 
 
+def sniff_camera_model(data: bytes, name: str) -> UploadedModel:
+    """Check an uploaded camera model's kind from its text: model/record JSON, or a PDS3 label.
+
+    The API has no numerical stack: the worker parses the model (``invalid_camera_model`` then).
+
+    Raises
+    ------
+    CameraModelError
+        Not UTF-8, or neither a JSON object nor a label with a geometric camera model group.
+    """
+    try:
+        text = data.decode("utf-8").lstrip("\ufeff \t\r\n")
+    except UnicodeDecodeError:
+        raise CameraModelError(f"{name} is not UTF-8 text (model JSON or PDS3 label)", name=name) from None
+    if text.startswith("{"):
+        try:
+            parsed = json.loads(text)
+        except json.JSONDecodeError as exc:
+            raise CameraModelError(f"{name} is not valid JSON: {exc.msg} at line {exc.lineno}", name=name) from None
+        if not isinstance(parsed, dict):
+            raise CameraModelError(f"{name} must be a JSON object", name=name)
+        return UploadedModel(data, "json")
+    if "MODEL_COMPONENT" in text or "GEOMETRIC_CAMERA_MODEL" in text:
+        return UploadedModel(data, "lbl")
+    raise CameraModelError(
+        f"{name} is neither camera-model JSON nor a PDS3 label with a GEOMETRIC_CAMERA_MODEL group", name=name
+    )
+
+
 async def read_upload(request: Request, settings: Settings) -> UploadRequest:
-    """Parse and check a multipart job request.
+    """Parse and check a multipart job request: one pair, several pairs with camera models, or a DEM.
 
     Raises
     ------
     UploadTooLargeError, ImageTooLargeError, ImageFormatError, ImageSizeMismatchError,
-    CalibrationError, InvalidRequestError
+    CalibrationError, CameraModelError, CameraModelRequiredError, TooManyPairsError, InvalidRequestError
         Each naming the offending part.
     """
-    limit = 2 * settings.max_upload_bytes + settings.max_calibration_bytes + _FORM_OVERHEAD_BYTES
+    cap = settings.max_pairs_per_job
+    limit = settings.max_request_bytes + _FORM_OVERHEAD_BYTES
     _check_declared_length(request, limit)
     limited = Request(request.scope, receive=_limited_receive(request, limit))
-    form = await limited.form(max_files=len(_FILE_FIELDS), max_fields=64, max_part_size=64 * 1024)
+    # One file field more than a full job would need: a request past the cap is answered
+    # too_many_pairs (below), not a parser error.
+    form = await limited.form(max_files=4 * cap + 6, max_fields=64 + 4 * cap, max_part_size=64 * 1024)
     try:
-        missing = [name for name in ("left", "right") if name not in form]
-        if missing:
-            raise InvalidRequestError(f"missing image field(s): {', '.join(missing)}")
         try:
             options = parse_options(_option_fields(form))
         except json.JSONDecodeError as exc:
             raise InvalidRequestError(f"formats: not a JSON array ({exc.msg})") from None
+        if "dem" in form:
+            return await _read_dem(form, options, settings)
+        if len(form.getlist("left")) > 1 or len(form.getlist("right")) > 1:
+            return await _read_pairs(form, options, settings)
+        missing = [name for name in ("left", "right") if name not in form]
+        if missing:
+            raise InvalidRequestError(f"missing image field(s): {', '.join(missing)}")
         images = {}
         for eye in ("left", "right"):
             images[eye] = await _read_part(form[eye], eye, settings.max_upload_bytes)
@@ -257,9 +324,74 @@ async def read_upload(request: Request, settings: Settings) -> UploadRequest:
         if raw_calib is not None and raw_calib != "":
             calibration = await _read_part(raw_calib, "calibration", settings.max_calibration_bytes)
             parse_calibration(calibration)
-        return UploadRequest(images["left"], images["right"], infos["left"], infos["right"], calibration, options)
+        models = await _read_models(form, 0, settings)
+        return UploadRequest(
+            images["left"],
+            images["right"],
+            infos["left"],
+            infos["right"],
+            calibration,
+            options,
+            left_model=models[0] if models else None,
+            right_model=models[1] if models else None,
+        )
     finally:
         await form.close()
+
+
+async def _read_models(form: Any, index: int, settings: Settings) -> tuple[UploadedModel, UploadedModel] | None:
+    lefts, rights = form.getlist("left_model"), form.getlist("right_model")
+    if index >= len(lefts) and index >= len(rights):
+        return None
+    if index >= len(lefts) or index >= len(rights):
+        eye = "left" if index >= len(lefts) else "right"
+        raise CameraModelRequiredError(f"pair {index} has a camera model for one eye only: add its {eye}_model")
+    limit = settings.max_camera_model_bytes
+    left = sniff_camera_model(await _read_part(lefts[index], "left_model", limit), f"left_model of pair {index}")
+    right = sniff_camera_model(await _read_part(rights[index], "right_model", limit), f"right_model of pair {index}")
+    return left, right
+
+
+async def _read_pairs(form: Any, options: JobOptions, settings: Settings) -> UploadRequest:
+    lefts, rights = form.getlist("left"), form.getlist("right")
+    if len(lefts) != len(rights):
+        raise InvalidRequestError(f"{len(lefts)} left images but {len(rights)} right images: send them in pairs")
+    if len(lefts) > settings.max_pairs_per_job:
+        raise TooManyPairsError(
+            f"{len(lefts)} pairs; this deployment fuses at most {settings.max_pairs_per_job} per job",
+            pairs=len(lefts),
+            limit=settings.max_pairs_per_job,
+        )
+    if form.get("calibration") not in (None, ""):
+        raise InvalidRequestError("calibration: a multi-pair upload brings camera models, one pair per model set")
+    pairs = []
+    for index, (raw_left, raw_right) in enumerate(zip(lefts, rights, strict=True)):
+        models = await _read_models(form, index, settings)
+        if models is None:
+            raise CameraModelRequiredError(
+                f"pair {index} has no camera models: pairs are fused in their rover frame, which only "
+                "CAHV/CAHVOR/CAHVORE models give (send left_model and right_model for every pair)",
+                pair=index,
+            )
+        data = {}
+        for eye, raw in (("left", raw_left), ("right", raw_right)):
+            data[eye] = await _read_part(raw, f"{eye} of pair {index}", settings.max_upload_bytes)
+        limits = {"max_pixels": settings.max_image_pixels, "max_bytes": settings.max_upload_bytes}
+        info = {eye: image_info(b, f"{eye} of pair {index}", **limits) for eye, b in data.items()}
+        if (info["left"].width, info["left"].height) != (info["right"].width, info["right"].height):
+            raise ImageSizeMismatchError(f"pair {index}: left and right images differ in size")
+        pairs.append(UploadedPair(data["left"], data["right"], info["left"], info["right"], *models))
+    first = pairs[0]
+    return UploadRequest(first.left, first.right, first.left_info, first.right_info, None, options, pairs=tuple(pairs))
+
+
+async def _read_dem(form: Any, options: JobOptions, settings: Settings) -> UploadRequest:
+    if any(name in form for name in ("left", "right", "left_model", "right_model", "calibration")):
+        raise InvalidRequestError("dem: send a DEM alone, or images (not both)")
+    data = await _read_part(form["dem"], "dem", settings.max_upload_bytes)
+    if not (data.startswith(b"II*\x00") or data.startswith(b"MM\x00*") or data[:4] in (b"II+\x00", b"MM\x00+")):
+        raise ImageFormatError("dem is not a GeoTIFF (content sniffed from its bytes)", name="dem")
+    return UploadRequest(b"", b"", None, None, None, options, dem=data)
 
 
 async def read_rover_request(request: Request, settings: Settings) -> JobCreate:

@@ -128,7 +128,7 @@ def test_declared_body_length_above_limit_is_413(client, settings):
         content=b"x",
         headers={
             "content-type": "multipart/form-data; boundary=b",
-            "content-length": str(10 * settings.max_upload_bytes),
+            "content-length": str(settings.max_request_bytes + 1024 * 1024),
         },
     )
     assert_error(resp, 413, "upload_too_large")

@@ -29,9 +29,19 @@ def test_upload_limits_are_the_settings(client, settings):
         "max_calibration_bytes": settings.max_calibration_bytes,
         "max_json_body_bytes": settings.max_json_body_bytes,
         "image_media_types": IMAGE_KINDS,
+        "max_request_bytes": settings.max_request_bytes,
+        "max_camera_model_bytes": settings.max_camera_model_bytes,
     }
     # The fixture narrows the defaults: the numbers come from the settings, not from constants.
     assert upload["max_upload_bytes"] == 400_000 and upload["max_image_pixels"] == 1_000_000
+
+
+def test_pair_limits_are_the_settings(client, settings):
+    limits = client.get("/v1/limits").json()
+    assert limits["pairs"] == {"max_pairs_per_job": settings.max_pairs_per_job}
+    fields = limits["rover_pairs_source"]
+    assert {"sclks", "all_at_position", "sclk", "mission", "sol", "camera"} <= set(fields)
+    assert fields["all_at_position"]["default"] is False
 
 
 def test_option_bounds_and_defaults_are_job_options(client):

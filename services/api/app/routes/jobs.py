@@ -13,6 +13,7 @@ from fastapi.sse import EventSourceResponse, ServerSentEvent
 
 from services.api.app.deps import JobDep, JobsDep, OwnerDep, QueueDep, SettingsDep, StoreDep
 from services.api.app.errors import ERROR_RESPONSES, error_response
+from services.api.app.pairs import public_job, rover_source, upload_inputs
 from services.api.app.uploads import read_rover_request, read_upload
 from shared.errors import (
     ArtifactNotProducedError,
@@ -33,6 +34,8 @@ from shared.schemas import (
     JobPublic,
     JobsPage,
     JobStatus,
+    RoverPairsSource,
+    RoverSource,
     TaskInputs,
     TaskPayload,
 )
@@ -85,19 +88,16 @@ async def create_job(
     content_type = request.headers.get("content-type", "").split(";")[0].strip().lower()
     job_id = str(uuid.uuid4())
     inputs: TaskInputs | None = None
+    source: RoverSource | RoverPairsSource | None = None
     if content_type == "multipart/form-data":
         upload = await read_upload(request, settings)
-        options, source, kind = upload.options, None, JobKind.upload
-        inputs = TaskInputs(
-            left=f"left.{upload.left_info.ext}",
-            right=f"right.{upload.right_info.ext}",
-            calibration="calibration.json" if upload.calibration is not None else None,
-        )
+        options, kind = upload.options, JobKind.dem if upload.dem is not None else JobKind.upload
+        inputs, blobs = upload_inputs(upload)
         await asyncio.to_thread(_admit, jobs, settings, owner, job_id)
-        await asyncio.to_thread(_store_inputs, store, job_id, inputs, upload.left, upload.right, upload.calibration)
+        await asyncio.to_thread(_store_blobs, store, job_id, blobs)
     elif content_type == "application/json":
         rover = await read_rover_request(request, settings)
-        options, source, kind = rover.options, rover.source, JobKind.rover
+        options, source, kind = rover.options, rover_source(rover.source, settings), JobKind.rover
         await asyncio.to_thread(_admit, jobs, settings, owner, job_id)
     else:
         raise UnsupportedContentTypeError(
@@ -129,13 +129,9 @@ def _admit(jobs: JobStore, settings: SettingsDep, owner: str | None, job_id: str
         )
 
 
-def _store_inputs(
-    store: StoreDep, job_id: str, inputs: TaskInputs, left: bytes, right: bytes, calibration: bytes | None
-) -> None:
-    store.put_bytes(job_id, inputs.left, left)
-    store.put_bytes(job_id, inputs.right, right)
-    if inputs.calibration is not None and calibration is not None:
-        store.put_bytes(job_id, inputs.calibration, calibration)
+def _store_blobs(store: StoreDep, job_id: str, blobs: dict[str, bytes]) -> None:
+    for name, data in blobs.items():
+        store.put_bytes(job_id, name, data)
 
 
 def _enqueue(jobs: JobStore, queue: QueueDep, record: JobRecord, payload: TaskPayload) -> None:
@@ -160,14 +156,14 @@ def list_jobs(
     records, total = jobs.page(offset=offset, limit=limit, owner=owner)
     next_offset = offset + limit if offset + limit < total else None
     return JobsPage(
-        items=[r.to_public() for r in records], total=total, limit=limit, offset=offset, next_offset=next_offset
+        items=[public_job(r, jobs) for r in records], total=total, limit=limit, offset=offset, next_offset=next_offset
     )
 
 
 @router.get("/{job_id}", response_model=JobPublic, responses=_NOT_FOUND, summary="Get a job")
-def read_job(job: JobDep) -> JobPublic:
-    """Status, stage, percent, timestamps, error and artifact links of one job."""
-    return job.to_public()
+def read_job(job: JobDep, jobs: JobsDep) -> JobPublic:
+    """Status, stage, percent, timestamps, error and artifact links of one job (and its pairs')."""
+    return public_job(job, jobs)
 
 
 @router.delete(
@@ -182,7 +178,7 @@ def cancel_job(job: JobDep, jobs: JobsDep) -> JobPublic:
     if job.status.final:
         raise JobFinishedError(f"job {job.id} already {job.status.value}")
     after = jobs.request_cancel(job.id) or job
-    return after.to_public()
+    return public_job(after, jobs)
 
 
 @router.get(
@@ -203,13 +199,13 @@ async def stream_job_events(job: JobDep, jobs: JobsDep, settings: SettingsDep) -
     seen: tuple[Any, ...] | None = None
     seq = 0
     while record is not None:
-        state = (record.status, record.stage, record.percent, record.cancel_requested, record.attempts)
+        public = await asyncio.to_thread(public_job, record, jobs)
+        pairs = tuple((p.status, p.stage, p.percent) for p in public.pairs or ())
+        state = (record.status, record.stage, record.percent, record.cancel_requested, record.attempts, pairs)
         if state != seen:
             seen, seq = state, seq + 1
             event = record.status.value if record.status.final else "progress"
-            yield ServerSentEvent(
-                data=record.to_public().model_dump(mode="json", by_alias=True), event=event, id=str(seq)
-            )
+            yield ServerSentEvent(data=public.model_dump(mode="json", by_alias=True), event=event, id=str(seq))
             if record.status.final:
                 return
         await asyncio.sleep(settings.sse_poll_s)

@@ -17,7 +17,7 @@ from pydantic import BaseModel, ConfigDict, Field
 from services.api.app.deps import SettingsDep
 from services.api.app.errors import error_response
 from shared.config import Settings
-from shared.schemas import IMAGE_KINDS, JOB_STAGES, Calibration, JobOptions, RoverSource
+from shared.schemas import IMAGE_KINDS, JOB_STAGES, Calibration, JobOptions, RoverPairsSource, RoverSource
 
 router = APIRouter(prefix="/v1", tags=["limits"])
 
@@ -83,6 +83,16 @@ class UploadLimits(BaseModel):
     image_media_types: dict[str, str] = Field(
         description="Accepted image kinds, extension → media type (sniffed from the bytes, not the name)."
     )
+    max_request_bytes: int = Field(default=0, description="Largest multipart request (every pair together), bytes.")
+    max_camera_model_bytes: int = Field(default=0, description="Largest camera model (JSON or PDS3 label), bytes.")
+
+
+class PairLimits(BaseModel):
+    """Limits of multi-pair jobs (several rover clocks, every pair at a position, several uploads)."""
+
+    model_config = ConfigDict(frozen=True, json_schema_extra={"examples": [{"max_pairs_per_job": 32}]})
+
+    max_pairs_per_job: int = Field(description="Most stereo pairs one job fuses; more are refused `too_many_pairs`.")
 
 
 class DeploymentLimits(BaseModel):
@@ -109,6 +119,10 @@ class DeploymentLimits(BaseModel):
     options: dict[str, FieldLimits] = Field(description="Job options (`JobOptions`): bounds, choices, defaults.")
     calibration: dict[str, FieldLimits] = Field(description="Keys of a calibration JSON and their bounds.")
     rover_source: dict[str, FieldLimits] = Field(description="Fields naming a rover pair.")
+    rover_pairs_source: dict[str, FieldLimits] = Field(
+        default_factory=dict, description="Fields naming several rover pairs of one sol (a multi-pair job)."
+    )
+    pairs: PairLimits | None = Field(default=None, description="Limits of multi-pair jobs.")
     api_key_required: bool = Field(description="Job routes need an `X-API-Key` header.")
 
 
@@ -174,11 +188,15 @@ def deployment_limits(settings: Settings) -> DeploymentLimits:
             max_calibration_bytes=settings.max_calibration_bytes,
             max_json_body_bytes=settings.max_json_body_bytes,
             image_media_types=dict(IMAGE_KINDS),
+            max_request_bytes=settings.max_request_bytes,
+            max_camera_model_bytes=settings.max_camera_model_bytes,
         ),
         stages=list(JOB_STAGES),
         options=field_limits(JobOptions, JobOptions().model_dump(mode="json")),
         calibration=field_limits(Calibration),
         rover_source=field_limits(RoverSource),
+        rover_pairs_source=field_limits(RoverPairsSource),
+        pairs=PairLimits(max_pairs_per_job=settings.max_pairs_per_job),
         api_key_required=bool(settings.api_keys),
     )
 
