@@ -214,7 +214,7 @@ class PairStore:
         for status, percent in pipe.execute():
             final = status is not None and JobStatus(status).final
             done.append(100.0 if final else float(percent or 0.0))
-        return PAIRS_SHARE * sum(done) / max(1, count)
+        return PAIRS_SHARE * sum(done) / (100.0 * max(1, count))
 
     # --- leases -------------------------------------------------------------------------------
     def renew(self, member: str, holder: str, lease_s: float) -> bool:
