@@ -13,9 +13,11 @@ from shared.schemas.options import (
     STUDY_CALIBRATION,
     Calibration,
     CompletionMethod,
+    Footprint,
     JobOptions,
     OutputFormat,
     PrintMode,
+    Region,
     StereoMethod,
 )
 from shared.schemas.service import (
@@ -57,6 +59,7 @@ __all__ = [
     "Calibration",
     "CompletionMethod",
     "ErrorResponse",
+    "Footprint",
     "GPU_STEREO_METHODS",
     "HealthStatus",
     "IMAGE_KINDS",
@@ -78,6 +81,7 @@ __all__ = [
     "PrintMode",
     "RAW_FRAMES_DEPTH_MAX_M",
     "ReadyStatus",
+    "Region",
     "RoverCamera",
     "RoverMission",
     "RoverPairsSource",
