@@ -177,18 +177,8 @@ def make_scene(
 
     x, y, faces = fan_grid(region)
     spacing = region.spacing(y)
-    z, rock, tone = surface_height(terrain, x, y, 2.0 * spacing)
-    vertices = np.column_stack([x, y, z])
-    normals = vertex_normals(vertices, faces)
-    # Smooth albedo modulations are evaluated per vertex and interpolated, like the normals.
-    dust = layered_noise(terrain.tiles, texture.dust, x, y)
-    trough = np.zeros_like(x)
-    if terrain.ripple.size:
-        profile, patch = ripple_field(terrain, x, y)
-        trough = (1.0 - profile) * patch * np.clip(terrain.ripple[0] / (2.0 * spacing) - 1.0, 0.0, 1.0)
-    floor = smoothstep(0.0, 1.0, crater_field(terrain, x, y)[1])
-    attributes = np.column_stack([normals, rock, tone, dust, trough, floor])
-    radiance = _radiance_fn(terrain, texture, sun, params.ambient)
+    vertices, attributes = surface_mesh(terrain, texture, x, y, faces, spacing)
+    radiance = radiance_fn(terrain, texture, sun, params.ambient)
     in_left, in_right = _in_frustum(cam, vertices, 0.0), _in_frustum(cam, vertices, calib.baseline_m)
     rendered = render_stereo(
         vertices, faces, attributes, spacing, sun, cam, radiance, params, in_view=in_left | in_right
@@ -210,7 +200,47 @@ def make_scene(
     )
 
 
-def _radiance_fn(terrain: Terrain, texture: Texture, sun: npt.NDArray[np.float64], ambient: float) -> RadianceFn:
+def surface_mesh(
+    terrain: Terrain,
+    texture: Texture,
+    x: npt.NDArray[np.float64],
+    y: npt.NDArray[np.float64],
+    faces: npt.NDArray[np.int64],
+    spacing: npt.NDArray[np.float64],
+) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]:
+    """Lift grid vertices onto the terrain and compute the attributes :func:`radiance_fn` reads.
+
+    Parameters
+    ----------
+    terrain, texture : Terrain, Texture
+        The scene.
+    x, y : (n,) float64, metres
+        Ground coordinates of the grid vertices.
+    faces : (m, 3) int64
+        The grid's triangles (counter-clockwise from above).
+    spacing : (n,) float64, metres
+        Grid spacing at each vertex (detail finer than twice it fades out).
+
+    Returns
+    -------
+    vertices : (n, 3) float64, metres
+    attributes : (n, 8) float64
+        Unit normal, rock flag, rock tone, dust, ripple trough, crater floor.
+    """
+    z, rock, tone = surface_height(terrain, x, y, 2.0 * spacing)
+    vertices = np.column_stack([x, y, z])
+    normals = vertex_normals(vertices, faces)
+    # Smooth albedo modulations are evaluated per vertex and interpolated, like the normals.
+    dust = layered_noise(terrain.tiles, texture.dust, x, y)
+    trough = np.zeros_like(x)
+    if terrain.ripple.size:
+        profile, patch = ripple_field(terrain, x, y)
+        trough = (1.0 - profile) * patch * np.clip(terrain.ripple[0] / (2.0 * spacing) - 1.0, 0.0, 1.0)
+    floor = smoothstep(0.0, 1.0, crater_field(terrain, x, y)[1])
+    return vertices, np.column_stack([normals, rock, tone, dust, trough, floor])
+
+
+def radiance_fn(terrain: Terrain, texture: Texture, sun: npt.NDArray[np.float64], ambient: float) -> RadianceFn:
     """Radiance of surface points: albedo × (sky light + Lambertian sun light where lit)."""
 
     def radiance(
