@@ -15,7 +15,8 @@ from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field
 
-from shared.schemas import JobOptions
+from services.worker.pipeline.params_mosaic import MosaicParams
+from shared.schemas import Footprint, JobOptions
 
 
 class _Frozen(BaseModel):
@@ -125,6 +126,27 @@ class StereoParams(_Frozen):
     disparity_margin: float = Field(
         1.15, description="Search 15 % beyond the largest expected disparity so near points are not clipped."
     )
+    # --- per-pixel disparity uncertainty (stereo_sigma) ---
+    sigma_window: int = Field(
+        5,
+        description="Window side (px) of the SSD cost curvature and the plane-fit dispersion: 5 × 5 has 22 "
+        "degrees of freedom for the plane, yet spans a depth edge by only 2 px.",
+    )
+    sigma_floor_px: float = Field(
+        0.1,
+        description="Smallest σ_d, pixels: sub-pixel interpolation locks towards whole pixels by ~0.1 px "
+        "however strong the texture (synthetic Mars scene: refined-SGBM median error 0.10 px).",
+    )
+    sigma_curvature_scale: float = Field(
+        1.5,
+        description="Multiplier on the Cramér–Rao σ of the SSD curvature: SGM's smoothing and the 1/16 px "
+        "output grid make real errors larger than the bound (synthetic scenes: 97-99 % within 2σ at 1.5).",
+    )
+    sigma_max_px: float = Field(
+        4.0,
+        description="Largest σ_d, pixels, also given where the cost has no minimum at the match: beyond "
+        "~4 px the match says little more than 'somewhere on this ray'.",
+    )
 
 
 class CloudParams(_Frozen):
@@ -205,6 +227,7 @@ class PrintParams(_Frozen):
     print_size_mm: float = _job_option("print_size_mm")
     base_thickness_mm: float = _job_option("base_thickness_mm")
     vertical_exaggeration: float = _job_option("vertical_exaggeration")
+    footprint: Footprint = _job_option("footprint")
     ground_iterations: int = Field(
         10, description="Reweighted plane-fit rounds for the ground frame: rocks and strays lose weight in < 10."
     )
@@ -215,6 +238,20 @@ class PrintParams(_Frozen):
         0.1,
         description="Solid route: trim footprint-rectangle edge rows/columns whose surface coverage is below 10 % "
         "(stray fragments, wedge tips); the near edge of an oblique view keeps ≥ 15 % of the far width.",
+    )
+    footprint_smooth_cells: int = Field(
+        3,
+        ge=0,
+        description="Footprint `measured`: the outline is opened then closed by a disc of 3 grid cells (about "
+        "1.1 mm at 320 cells over 120 mm), so strays, one-cell spurs and notches finer than a 0.4 mm nozzle's "
+        "few wall lines go; 0 follows the measured cells exactly.",
+    )
+    footprint_min_measured: float = Field(
+        0.9,
+        gt=0,
+        le=1,
+        description="Footprints `rectangle` and `disc`: the shape must be >= 90 % measured (issue 13: a rover "
+        "tile's top was 42 % inferred fill; at 10 % fill the print reads as measurement).",
     )
     voxel_sample_spacing: float = Field(
         0.5, description="Voxel route: surface samples every half voxel, so every voxel a triangle crosses is hit."
@@ -419,6 +456,7 @@ class PipelineParams(_Frozen):
     synth: SynthParams = Field(default_factory=SynthParams)
     learned: LearnedParams = Field(default_factory=LearnedParams)
     rectify: RectifyParams = Field(default_factory=RectifyParams)
+    mosaic: MosaicParams = Field(default_factory=MosaicParams)
 
 
 DEFAULT_PARAMS = PipelineParams()
