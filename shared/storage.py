@@ -149,7 +149,7 @@ class LocalArtifactStore:
         try:
             dest.parent.mkdir(parents=True, exist_ok=True)
             # Same-directory temp file: the rename is atomic, readers never see half a file.
-            fd, tmp = tempfile.mkstemp(dir=dest.parent, prefix=f".{name}.", suffix=".part")
+            fd, tmp = tempfile.mkstemp(dir=dest.parent, prefix=f".{Path(name).name}.", suffix=".part")
             try:
                 with os.fdopen(fd, "wb") as fh:
                     writer(fh)

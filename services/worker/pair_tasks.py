@@ -24,7 +24,6 @@ job taken over never publishes twice.
 
 from __future__ import annotations
 
-import importlib
 import logging
 import tempfile
 from pathlib import Path
@@ -262,7 +261,7 @@ def run_pair(
 
 def _pair_points(task: PairTaskPayload, tmp: Path, settings: Settings, store: ArtifactStore, hooks: _PairHooks) -> Path:
     from services.worker import prepare
-    mosaic: Any = importlib.import_module("services.worker.pipeline.mosaic")
+    from services.worker.pipeline import mosaic
 
     out_dir = tmp / "out"
     cancel = hooks.should_cancel
@@ -343,9 +342,8 @@ def _fuse(
     options: Any, states: list[PairState], tmp: Path, job_id: str, settings: Settings, store: ArtifactStore, hooks: Any
 ) -> Any:
     from services.worker import prepare, tasks
+    from services.worker.pipeline import mosaic
     from services.worker.pipeline.geometry.dem import FramePoints
-
-    mosaic: Any = importlib.import_module("services.worker.pipeline.mosaic")
 
     def progress(stage: str, fraction: float) -> None:
         hooks.progress(stage, (PAIRS_SHARE + (100.0 - PAIRS_SHARE) * fraction) / 100.0)
@@ -376,13 +374,12 @@ def _all_failed(states: list[PairState]) -> Exception:
     codes = {e.code for e in errors}
     if len(codes) == 1:
         # One cause for every pair: the job fails with that code (a client branches on it).
-        from shared.errors import ERROR_CODES
+        from shared.errors import ERROR_CODES, MarsprintError
 
         klass = ERROR_CODES.get(codes.pop(), AllPairsFailedError)
-        try:
-            return klass(f"every pair failed: {detail}")
-        except TypeError:  # a class whose constructor needs more than a detail
-            pass
+        error = klass.__new__(klass)  # its own constructor may want the fields of one failure
+        MarsprintError.__init__(error, f"every pair failed: {detail}")
+        return error
     return AllPairsFailedError(f"every pair failed: {detail}")
 
 

@@ -216,13 +216,11 @@ def _run_pipeline(
     job_id = str(task.job_id)
     hooks.progress("inputs", 0.0)
     if task.kind is JobKind.dem and inputs.dem is not None:
-        import importlib
+        from services.worker.pipeline import dem_job
+        from services.worker.pipeline.inputs import load_dem
 
-        dem_job: Any = importlib.import_module("services.worker.pipeline.dem_job")
-        load_dem: Any = importlib.import_module("services.worker.pipeline.inputs").load_dem
         dem = load_dem(store.fetch(job_id, inputs.dem, tmp / inputs.dem), max_pixels=settings.max_image_pixels)
-        report: MetricsReport = dem_job.print_dem_job(dem, ctx, source={"kind": "dem upload"})
-        return report
+        return dem_job.print_dem_job(dem, ctx, source={"kind": "dem upload"})
     if inputs.left is None or inputs.right is None:
         raise InputError("upload job without a stored pair")
     left = store.fetch(job_id, inputs.left, tmp / inputs.left)

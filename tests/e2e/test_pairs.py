@@ -1,0 +1,101 @@
+"""Multi-pair jobs through real processes: the API, Redis, and two Celery workers running the chord.
+
+Every job here uploads synthetic Navcam pairs with their camera models; the worker that takes
+the job plans it, each pair runs as a ``marsprint.pair`` task on whichever worker is free, and
+``marsprint.fuse`` (the chord's callback) fuses and prints.
+"""
+
+from __future__ import annotations
+
+import httpx
+import pytest
+
+from tests.e2e.helpers import download_mesh, follow_events, get_job, wait_final, wait_until
+from tests.utils.navcam import navcam_pairs, pair_parts
+
+pytestmark = [pytest.mark.e2e, pytest.mark.slow]
+
+FAST = {"formats": "stl", "print_size_mm": "80"}
+
+
+@pytest.fixture(scope="module")
+def stack_env() -> dict[str, str]:
+    # Pairs of 644 x 484 frames take seconds each; the module's default 25 s limit is per task.
+    return {"MARSPRINT_JOB_TIME_LIMIT_S": "120", "MARSPRINT_VISIBILITY_TIMEOUT_S": "150"}
+
+
+@pytest.fixture(scope="module")
+def two_workers(stack):
+    if "worker2" not in stack.procs:
+        stack.start_worker("worker2")
+    return stack
+
+
+def post_pairs(stack, parts, **data):
+    resp = httpx.post(f"{stack.base_url}/v1/jobs", files=parts, data={**FAST, **data}, timeout=60)
+    assert resp.status_code == 202, resp.text
+    return resp.json()
+
+
+def test_two_pair_upload_is_fused_into_one_watertight_print(two_workers):
+    stack = two_workers
+    job = post_pairs(stack, pair_parts(navcam_pairs()))
+    events = follow_events(stack.base_url, job["id"], timeout_s=300)
+    assert events[-1][0] == "succeeded", events[-1]
+    percents = [data["percent"] for _, data in events]
+    assert percents == sorted(percents) and percents[-1] == 100.0
+    # Per-pair progress was visible while the pairs ran.
+    assert any(data.get("pairs") for _, data in events[:-1])
+    done = get_job(stack.base_url, job["id"])
+    assert [p["status"] for p in done["pairs"]] == ["succeeded", "succeeded"]
+    live = set(stack.worker_names())
+    assert {p["worker"] for p in done["pairs"]} <= live
+    names = {a["name"] for a in done["artifacts"]}
+    assert {"printable.stl", "metrics.json", "dem.tif", "preview.png"} <= names
+    assert download_mesh(stack.base_url, job["id"]).is_watertight
+    metrics = httpx.get(f"{stack.base_url}/v1/jobs/{job['id']}/metrics").json()
+    assert metrics["mosaic"] and metrics["printable"]["watertight"] is True
+    # The per-pair points lived in the job's scratch area only until the fusion.
+    assert not (stack.artifact_dir / job["id"] / "scratch").exists()
+
+
+def test_a_failing_pair_is_reported_and_skipped(two_workers):
+    stack = two_workers
+    job = post_pairs(stack, pair_parts(navcam_pairs(), flat=(1,)))
+    final = wait_final(stack.base_url, job["id"], timeout_s=300)
+    assert final["status"] == "succeeded", final
+    good, bad = final["pairs"]
+    assert good["status"] == "succeeded" and bad["status"] == "failed"
+    assert bad["error"]["code"] != "internal_error" and bad["error"]["detail"], bad
+    metrics = httpx.get(f"{stack.base_url}/v1/jobs/{job['id']}/metrics").json()
+    assert bad["error"]["code"] in str(metrics["mosaic"])
+
+
+def test_every_pair_failing_fails_the_job_with_their_code(two_workers):
+    stack = two_workers
+    final = wait_final(stack.base_url, post_pairs(stack, pair_parts(navcam_pairs(), flat=(0, 1)))["id"], 300)
+    assert final["status"] == "failed"
+    codes = {p["error"]["code"] for p in final["pairs"]}
+    expected = codes.pop() if len(codes) == 1 else "all_pairs_failed"
+    assert final["error"]["code"] == expected and "every pair failed" in final["error"]["detail"]
+    assert final["artifacts"] == []
+
+
+def test_cancel_stops_every_pair(two_workers):
+    stack = two_workers
+    job = post_pairs(stack, pair_parts(navcam_pairs()))
+    wait_until(stack.base_url, job["id"], lambda j: j["status"] == "running", timeout_s=120)
+    resp = httpx.delete(f"{stack.base_url}/v1/jobs/{job['id']}")
+    assert resp.status_code == 202
+    final = wait_final(stack.base_url, job["id"], timeout_s=300)
+    assert final["status"] == "cancelled" and final["error"]["code"] == "cancelled", final
+    assert final["artifacts"] == []
+    assert all(p["status"] in {"cancelled", "succeeded"} for p in final["pairs"]), final["pairs"]
+
+
+def test_every_pair_at_a_position_fails_with_a_reason_offline(two_workers):
+    body = {"source": {"mission": "m2020", "sol": 395, "camera": "navcam", "all_at_position": True}}
+    resp = httpx.post(f"{two_workers.base_url}/v1/jobs", json=body)
+    assert resp.status_code == 202, resp.text
+    final = wait_final(two_workers.base_url, resp.json()["id"])
+    assert final["status"] == "failed" and final["error"]["code"].startswith("source_"), final["error"]
