@@ -7,9 +7,12 @@ the job plans it, each pair runs as a ``marsprint.pair`` task on whichever worke
 
 from __future__ import annotations
 
+import signal
+
 import httpx
 import pytest
 
+from tests.e2e.failover import LEASE_ENV
 from tests.e2e.helpers import download_mesh, follow_events, get_job, wait_final, wait_until
 from tests.utils.navcam import navcam_pairs, pair_parts
 
@@ -21,7 +24,7 @@ FAST = {"formats": "stl", "print_size_mm": "80"}
 @pytest.fixture(scope="module")
 def stack_env() -> dict[str, str]:
     # Pairs of 644 x 484 frames take seconds each; the module's default 25 s limit is per task.
-    return {"MARSPRINT_JOB_TIME_LIMIT_S": "120", "MARSPRINT_VISIBILITY_TIMEOUT_S": "150"}
+    return {"MARSPRINT_JOB_TIME_LIMIT_S": "120", "MARSPRINT_VISIBILITY_TIMEOUT_S": "150", **LEASE_ENV}
 
 
 @pytest.fixture(scope="module")
@@ -99,3 +102,27 @@ def test_every_pair_at_a_position_fails_with_a_reason_offline(two_workers):
     assert resp.status_code == 202, resp.text
     final = wait_final(two_workers.base_url, resp.json()["id"])
     assert final["status"] == "failed" and final["error"]["code"].startswith("source_"), final["error"]
+
+
+def test_a_pair_whose_worker_dies_runs_again_in_the_same_chord(two_workers):
+    stack = two_workers
+    job = post_pairs(stack, pair_parts(navcam_pairs()))
+
+    def a_pair_running(j):
+        return any(p["status"] == "running" and p["worker"] for p in j.get("pairs") or [])
+
+    seen = wait_until(stack.base_url, job["id"], a_pair_running, timeout_s=120)
+    lost = next(p for p in seen["pairs"] if p["status"] == "running")
+    victim = lost["worker"].split("@", 1)[0]
+    stack.kill(victim, signal.SIGKILL)  # main process and pool child: the pair's lease lapses
+    try:
+        final = wait_final(stack.base_url, job["id"], timeout_s=300)
+        assert final["status"] == "succeeded", final
+        again = final["pairs"][lost["index"]]
+        # Requeued by the survivor's reaper and re-sent into the chord, it counted once.
+        assert again["status"] == "succeeded" and again["attempts"] == 2, again
+        assert not again["worker"].startswith(f"{victim}@")
+        assert final["attempts"] == 2  # the planner's attempt, then the fusion's
+        assert download_mesh(stack.base_url, job["id"]).is_watertight
+    finally:
+        stack.start_worker(victim)
