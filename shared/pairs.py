@@ -171,7 +171,9 @@ class PairStore:
             fields["percent"] = 100.0
         if error is not None:
             fields |= {"error_code": error.code, "error_detail": error.detail}
-        ok = self._set(job_id, index, "queued,running", fields, attempt)
+        # An attempt finishes only while it runs the pair: once reaped (queued again, same attempt
+        # number) it is superseded, whatever it computed.
+        ok = self._set(job_id, index, "queued,running" if attempt is None else "running", fields, attempt)
         if ok:
             self.redis.zrem(self._lease_keys()[0], self.member(job_id, index))
         return ok
