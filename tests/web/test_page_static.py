@@ -168,12 +168,12 @@ def test_every_module_import_resolves_to_a_vendored_file(page: _Form) -> None:
             r"""(?m)^\s*(?:import|export)\b[^'"]*?from\s*['"]([^'"]+)['"]""", module.read_text()
         ):
             pending.append(_resolve(specifier, imports, module))
-    # app.js and its modules (api, dom, form, job, viewer); three.module.js, three.core.js,
+    # app.js and its modules (api, dom, form, pairs, job, viewer); three.module.js, three.core.js,
     # OBJLoader, STLLoader, OrbitControls
     assert {m.name for m in seen if m.parent == STATIC.resolve()} == {
-        "app.js", "api.js", "dom.js", "form.js", "job.js", "viewer.js"
+        "app.js", "api.js", "dom.js", "form.js", "pairs.js", "job.js", "viewer.js"
     }
-    assert len(seen) == 11
+    assert len(seen) == 12
 
 
 def test_page_is_served_at_root_without_shadowing_the_api() -> None:

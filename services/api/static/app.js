@@ -4,6 +4,7 @@
 // GET /v1/limits, never from copies here.
 //   api.js     requests, errors, the API key, event streams
 //   form.js    the request form: limits applied, browser-side checks, submission
+//   pairs.js   multi-pair requests: pair rows with camera models, rover clocks, every pair at a position
 //   job.js     following a job, its results, the recent-jobs list
 //   viewer.js  the 3D view
 import { ApiError, apiKey, loadLimits, setApiKey } from './api.js';
@@ -39,6 +40,7 @@ async function start() {
   $('cancel').addEventListener('click', cancelJob);
   $('refresh-jobs').addEventListener('click', refreshJobs);
   $('colour-toggle').addEventListener('change', () => viewer.applyColour());
+  $('sigma-toggle').addEventListener('change', (e) => viewer.showSigma(e.target.checked));
   $('reset-view').addEventListener('click', () => viewer.resetView());
   const keyInput = $('api_key');
   keyInput.value = apiKey();

@@ -2,6 +2,7 @@
 // The server's checks stay authoritative; these catch most mistakes before an upload.
 import { ApiError, api } from './api.js';
 import { $, formatBytes } from './dom.js';
+import { appendPairs, applyPairLimits, checkPairRows, checkRoverPairs, initPairs, roverSource } from './pairs.js';
 
 // How image kinds (extensions in /v1/limits) are named to people.
 const KIND_NAMES = { png: 'PNG', jpg: 'JPEG', tif: 'TIFF' };
@@ -58,6 +59,7 @@ export function applyLimits(doc) {
   $('left-hint').textContent = `Rectified ${kindList(kinds)}, up to ${formatBytes(bytes)} and ${pixels / 1e6} megapixels.`;
   const keys = $('calibration-keys');
   keys.textContent = calibrationKeys().join(', ');
+  applyPairLimits(doc);
 }
 
 function calibrationKeys() {
@@ -173,12 +175,13 @@ async function validateForm() {
     }
     const calibration = await checkCalibration($('calibration').files[0]);
     if (calibration) errors.calibration = calibration;
+  } else if (sourceKind() === 'pairs') {
+    const missing = checkPairRows();
+    if (missing) errors.pairs = missing;
   } else {
     const sol = checkNumber('sol');
     if (sol) errors.sol = sol;
-    const sclk = $('sclk').value.trim();
-    if (!sclk) errors.sclk = 'Enter the spacecraft clock.';
-    else if (!new RegExp(limits.rover_source.sclk.pattern).test(sclk)) errors.sclk = 'Digits, optionally with up to 6 decimals.';
+    Object.assign(errors, checkRoverPairs(new RegExp(limits.rover_source.sclk.pattern)));
   }
   for (const [name, message] of Object.entries(errors)) setFieldError(name, message);
   const first = Object.keys(errors)[0];
@@ -219,14 +222,18 @@ function optionValues() {
 function requestBody() {
   const options = optionValues();
   if (sourceKind() === 'rover') {
-    const source = { mission: $('mission').value, sol: Number($('sol').value), sclk: $('sclk').value.trim(), camera: $('camera').value };
+    const source = roverSource({ mission: $('mission').value, sol: Number($('sol').value), camera: $('camera').value });
     return { body: JSON.stringify({ source, options }), headers: { 'Content-Type': 'application/json' } };
   }
   const form = new FormData();
-  form.append('left', $('left').files[0]);
-  form.append('right', $('right').files[0]);
-  const calibration = $('calibration').files[0];
-  if (calibration) form.append('calibration', calibration);
+  if (sourceKind() === 'pairs') {
+    appendPairs(form);
+  } else {
+    form.append('left', $('left').files[0]);
+    form.append('right', $('right').files[0]);
+    const calibration = $('calibration').files[0];
+    if (calibration) form.append('calibration', calibration);
+  }
   for (const [key, value] of Object.entries(options)) {
     if (Array.isArray(value)) value.forEach((v) => form.append(key, v));
     else form.append(key, String(value));
@@ -258,16 +265,18 @@ async function submit(event, onCreated) {
 }
 
 function showSourceFields() {
-  const rover = sourceKind() === 'rover';
-  $('upload-fields').hidden = rover;
+  const kind = sourceKind();
+  const rover = kind === 'rover';
+  $('upload-fields').hidden = kind !== 'upload';
+  $('pairs-fields').hidden = kind !== 'pairs';
   $('rover-fields').hidden = !rover;
   $('sol').required = rover;
-  $('sclk').required = rover;
 }
 
 /** Wire the form: source switch and submit. */
 export function initForm({ onCreated }) {
   $('job-form').addEventListener('submit', (event) => submit(event, onCreated));
   for (const radio of document.querySelectorAll('input[name="source"]')) radio.addEventListener('change', showSourceFields);
+  initPairs();
   showSourceFields();
 }

@@ -4,12 +4,13 @@ import { $, formatBytes, formatNumber } from './dom.js';
 
 // How the stages /v1/limits names are shown; a stage without a label shows its name.
 const STAGE_LABELS = {
-  fetch: 'Fetching the rover pair', rectification: 'Rectification', inputs: 'Reading images',
+  fetch: 'Fetching the rover pair', rectification: 'Rectification', inputs: 'Reading images', pairs: 'Stereo pairs',
   stereo: 'Stereo matching', depth: 'Depth', completion: 'Surface completion', printable: 'Printable solid',
   export: 'Writing files', metrics: 'Metrics', preview: 'Preview', done: 'Done',
 };
 const DOWNLOADS = [
   ['printable.stl', 'STL'], ['printable.obj', 'OBJ (coloured)'], ['printable.3mf', '3MF'], ['metrics.json', 'Metrics JSON'],
+  ['dem.tif', 'DEM GeoTIFF'], ['uncertainty.obj', 'OBJ (coloured by σ)'], ['uncertainty.ply', 'PLY (coloured by σ)'],
 ];
 const FINAL = ['succeeded', 'failed', 'cancelled'];
 
@@ -46,6 +47,38 @@ function renderStages(job) {
   }));
 }
 
+/** One line per pair of a multi-pair job: label, state, percent, worker, and why it failed. */
+function renderPairs(job) {
+  const list = $('pair-progress');
+  list.hidden = !job.pairs?.length;
+  if (list.hidden) return;
+  list.replaceChildren(...job.pairs.map((pair) => {
+    const li = document.createElement('li');
+    li.className = `pair ${pair.status}`;
+    li.dataset.pair = String(pair.index);
+    const name = document.createElement('span');
+    name.className = 'what';
+    name.textContent = pair.label;
+    const bar = document.createElement('progress');
+    bar.max = 100;
+    bar.value = Math.round(pair.percent);
+    bar.setAttribute('aria-label', `${pair.label}: ${Math.round(pair.percent)} %`);
+    const state = document.createElement('span');
+    state.className = `badge ${pair.status}`;
+    const stage = pair.status === 'running' && pair.stage ? ` · ${STAGE_LABELS[pair.stage] ?? pair.stage}` : '';
+    state.textContent = `${pair.status}${stage}${pair.attempts > 1 ? ` · attempt ${pair.attempts}` : ''}`;
+    li.append(name, ' ', bar, ' ', state);
+    if (pair.worker) li.title = `on ${pair.worker}`;
+    if (pair.error) {
+      const why = document.createElement('span');
+      why.className = 'why';
+      why.textContent = ` ${pair.error.code}: ${pair.error.detail}`;
+      li.append(why);
+    }
+    return li;
+  }));
+}
+
 function renderProgress(job) {
   const percent = Math.round(job.percent ?? 0);
   $('progress').value = percent;
@@ -62,6 +95,7 @@ function renderProgress(job) {
   $('job').dataset.status = job.status;
   $('cancel').hidden = FINAL.includes(job.status);
   renderStages(job);
+  renderPairs(job);
 }
 
 function showJobError(title, code, detail) {
@@ -201,6 +235,10 @@ async function showResult(job) {
     tasks.push(api(`/v1/jobs/${job.id}/metrics`).then((r) => r.json()).then((report) => {
       renderMetrics(report);
       if (report.credit) { $('credit').textContent = report.credit; $('credit').hidden = false; }
+      if (report.mosaic?.failures?.length) {
+        const skipped = report.mosaic.failures.map((f) => `${f.pair_id ?? f.label ?? '?'} (${f.code})`).join(', ');
+        $('notes').textContent = `Pairs skipped: ${skipped}. ${$('notes').textContent}`;
+      }
     }));
   }
   const results = await Promise.allSettled(tasks);
@@ -215,7 +253,11 @@ async function showResult(job) {
 // Recent jobs
 
 function describeJob(job) {
-  if (job.kind === 'rover' && job.source) return `${job.source.mission.toUpperCase()} sol ${job.source.sol} · ${job.source.camera}`;
+  if (job.kind === 'rover' && job.source) {
+    const pairs = job.source.sclks ? ` · ${job.source.sclks.length} pairs` : job.source.all_at_position ? ' · every pair at a position' : '';
+    return `${job.source.mission.toUpperCase()} sol ${job.source.sol} · ${job.source.camera}${pairs}`;
+  }
+  if (job.pairs?.length) return `Upload ${job.id.slice(0, 8)} · ${job.pairs.length} pairs fused`;
   return `Upload ${job.id.slice(0, 8)} · ${job.options.stereo} → ${job.options.completion}`;
 }
 

@@ -1,4 +1,5 @@
-// The 3D view of the printable model: three.js, orbit controls, keyboard, observed/inferred colours.
+// The 3D view of the printable model: three.js, orbit controls, keyboard, observed/inferred colours,
+// and for DEM prints (fused pairs) the per-vertex uncertainty colours of uncertainty.obj.
 import * as THREE from 'three';
 import { OBJLoader } from 'three/addons/loaders/OBJLoader.js';
 import { STLLoader } from 'three/addons/loaders/STLLoader.js';
@@ -15,6 +16,8 @@ export class Viewer {
     this.renderer = null;
     this.mesh = null;
     this.home = null;
+    this.sigma = null; // { href, geometry } of uncertainty.obj when the job made one
+    this.plain = null; // the printable mesh's geometry, kept while the σ colours are shown
   }
 
   init() {
@@ -62,6 +65,11 @@ export class Viewer {
       this.setState('empty', 'No OBJ or STL was made, so there is nothing to show in 3D.');
       return;
     }
+    this.sigma = names.has('uncertainty.obj') ? { href: names.get('uncertainty.obj'), geometry: null } : null;
+    this.plain = null;
+    $('sigma-choice').hidden = !this.sigma;
+    $('sigma-toggle').checked = false;
+    $('sigma-legend').hidden = true;
     this.setState('loading', `Loading ${source}…`);
     const res = await api(names.get(source));
     let geometry;
@@ -80,18 +88,44 @@ export class Viewer {
     this.setState('ready', `${source}: ${triangles.toLocaleString('en')} triangles.`);
   }
 
+  /** Turn a print-frame geometry (z-up mm) into the view's (y-up, centred, on the floor); returns its box. */
+  static place(geometry) {
+    geometry.rotateX(-Math.PI / 2);
+    geometry.computeBoundingBox();
+    const box = geometry.boundingBox.clone();
+    const centre = box.getCenter(new THREE.Vector3());
+    geometry.translate(-centre.x, -box.min.y, -centre.z);
+    geometry.computeBoundingSphere();
+    return box;
+  }
+
+  /** Show the uncertainty colours (σ at print scale, from uncertainty.obj) or the print's own. */
+  async showSigma(on) {
+    if (!this.sigma || !this.mesh) return;
+    if (on && !this.sigma.geometry) {
+      this.setState('loading', 'Loading uncertainty.obj…');
+      const text = await (await api(this.sigma.href)).text();
+      this.sigma.geometry = new OBJLoader().parse(text).children[0].geometry;
+      Viewer.place(this.sigma.geometry);
+      const ramp = text.match(/^# (uncertainty colours: .*)$/m);
+      $('sigma-legend').textContent = ramp ? ramp[1] : 'Colours: height uncertainty σ, low (dark) to high (bright).';
+      this.setState('ready', 'uncertainty.obj: per-vertex σ colours.');
+    }
+    if (!this.plain) this.plain = this.mesh.geometry;
+    this.mesh.geometry = on ? this.sigma.geometry : this.plain;
+    $('sigma-legend').hidden = !on;
+    $('legend').hidden = on || $('colour-toggle').disabled;
+    if (on) $('colour-toggle').checked = true;
+    this.applyColour();
+  }
+
   show(geometry, coloured, legend) {
     if (this.mesh) {
       this.scene.remove(this.mesh);
       this.mesh.geometry.dispose();
     }
     // The print frame is z-up millimetres; three.js is y-up.
-    geometry.rotateX(-Math.PI / 2);
-    geometry.computeBoundingBox();
-    const box = geometry.boundingBox;
-    const centre = box.getCenter(new THREE.Vector3());
-    geometry.translate(-centre.x, -box.min.y, -centre.z);
-    geometry.computeBoundingSphere();
+    const box = Viewer.place(geometry);
     this.mesh = new THREE.Mesh(geometry, this.material);
     this.scene.add(this.mesh);
 
