@@ -16,18 +16,11 @@ from selenium.webdriver.common.by import By
 from selenium.webdriver.support.ui import Select
 
 from tests.utils.navcam import navcam_pairs
-from tests.web.test_page import (  # noqa: F401  (fixtures, found by name)
-    _data,
-    _job_id,
-    _open,
-    _save_screenshot,
-    _text,
-    _visible,
-    _wait,
-    browser,
-    downloads,
-    live_api,
-)
+from tests.web import test_page as page
+from tests.web.test_page import _data, _job_id, _open, _save_screenshot, _text, _visible, _wait
+
+# The browser and the live services of test_page.py (module fixtures, found by name).
+browser, downloads, live_api = page.browser, page.downloads, page.live_api
 
 pytestmark = [pytest.mark.e2e, pytest.mark.slow]
 
