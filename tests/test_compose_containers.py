@@ -22,6 +22,7 @@ import pytest
 
 from scripts.docker_engine import base_images, client, daemon, host_state
 from tests.e2e.helpers import download_mesh, follow_events, poll, submit, wait_final, wait_until
+from tests.utils.navcam import navcam_pairs, pair_parts
 from tests.utils.redis_server import free_port
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -254,6 +255,22 @@ def test_docker_compose_up(compose_stack, tmp_path):
     starts = {j["id"]: [line.split("|")[0].strip() for line in logs if f"job {j['id']}: attempt" in line] for j in jobs}
     assert all(len(where) == 1 for where in starts.values()), starts
     assert len({where[0] for where in starts.values()}) == 2, starts
+
+    # A two-pair job (synthetic Navcam pairs with their camera models): one marsprint.pair task per
+    # pair on whichever container is free, then the chord's marsprint.fuse; each pair runs once.
+    t = time.monotonic()
+    resp = httpx.post(f"{base}/v1/jobs", files=pair_parts(navcam_pairs()), data={"formats": "stl"}, timeout=60)
+    assert resp.status_code == 202, resp.text
+    mosaic = wait_final(base, resp.json()["id"], timeout_s=600)
+    stack.timings["two_pair_job_s"] = time.monotonic() - t
+    assert mosaic["status"] == "succeeded", (mosaic, stack.logs("worker"))
+    assert [p["status"] for p in mosaic["pairs"]] == ["succeeded", "succeeded"], mosaic["pairs"]
+    assert download_mesh(base, mosaic["id"]).is_watertight
+    assert "dem.tif" in {a["name"] for a in mosaic["artifacts"]}
+    logs = stack.run("logs", "--no-color", "worker").stdout.splitlines()
+    for index in (0, 1):
+        done = [line for line in logs if f"job {mosaic['id']} pair {index}: succeeded" in line]
+        assert len(done) == 1, done
 
     # A worker paused (docker pause) past its lease mid-job: the other worker takes the job over,
     # and the paused one, resumed, finds its attempt superseded and publishes nothing.  Worker B is

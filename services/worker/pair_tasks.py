@@ -160,6 +160,9 @@ def send_chord(celery: Celery, job_id: str, payloads: list[PairTaskPayload], *, 
         )
         for p in payloads
     )
+    # A fixed group id: a chord sent again by a requeued planner (lost between sending and
+    # recording it) counts into the same chord, where each pair's one live attempt counts once.
+    header.options["task_id"] = f"{job_id}:pairs"
     # The fusion runs on the cpu queue: it matches nothing, it fuses points and prints.
     callback = celery.signature(FUSE_TASK_NAME, args=[job_id], task_id=job_id, immutable=True)
     chord(header)(callback)
