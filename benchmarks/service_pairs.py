@@ -1,15 +1,17 @@
 """Multi-pair jobs through the service: one worker against two, wall times, who ran each pair, peak memory.
 
-    python -m benchmarks.service_pairs [--pairs 4] [--seed 1] [--out JSON]
+    python -m benchmarks.service_pairs [--pairs 4] [--seed 1] [--single] [--out JSON]
 
 A local stack as ``make up`` runs it (tests/e2e's ``Stack``: Redis, the API, Celery workers
 with the shipped heartbeat and lease), fed synthetic Navcam pairs with their camera models
 (``pipeline.synth.navcam``, the sol-395 models panned about the mast, frames binned to 644 × 484).  For one worker, then
-two, it submits a one-pair job (the single-task path, ``marsprint.reconstruct``) and an
-``--pairs``-pair job (``marsprint.pair`` per pair, ``marsprint.fuse`` as the chord's callback)
-and prints, per run: the wall time from submission to ``succeeded``, each pair's worker and
-the peak resident memory of each worker's process tree (sampled every 0.1 s).  Not a timed
-test: the figures depend on the machine (and on what else runs on it).
+two, it submits an ``--pairs``-pair job (``marsprint.pair`` per pair, ``marsprint.fuse`` as the
+chord's callback) and prints, per run: the wall time from submission to ``succeeded``, each
+pair task's own seconds (claim to finish, from its pair record) and worker, the fusion's
+seconds, the job's wall time over one pair task's (mean), and the peak resident memory of each
+worker's process tree (sampled every 0.1 s).  ``--single`` also times today's one-pair path
+(``marsprint.reconstruct`` on the first pair: rectification, matching, completion, print).
+Not a timed test: the figures depend on the machine (and on what else runs on it).
 """
 
 from __future__ import annotations
@@ -70,6 +72,17 @@ class PeakRss:
         self._thread.join()
 
 
+def _pair_seconds(stack: Stack, job_id: str, count: int) -> list[float]:
+    import redis
+
+    client = redis.Redis.from_url(stack.redis_url, decode_responses=True)
+    out = []
+    for index in range(count):
+        rec: dict[str, str] = client.hgetall(f"{stack.prefix}:pair:{job_id}:{index}")  # type: ignore[assignment]
+        out.append(round(float(rec["updated_at"]) - float(rec["started_at"]), 2))
+    return out
+
+
 def _run_job(stack: Stack, parts: list[Any], workers: list[str]) -> dict[str, Any]:
     pids = {name: stack.procs[name].pid for name in workers}
     with PeakRss(pids) as rss:
@@ -81,17 +94,22 @@ def _run_job(stack: Stack, parts: list[Any], workers: list[str]) -> dict[str, An
     if final["status"] != "succeeded":
         raise RuntimeError(f"job {final['id']} ended {final['status']}: {final['error']}")
     pairs = final.get("pairs") or []
-    return {
+    out: dict[str, Any] = {
         "wall_s": round(wall, 2),
         "pair_workers": [str(p["worker"]).split("@", 1)[0] for p in pairs],
         "peak_rss_mb": {name: round(peak / 2**20) for name, peak in rss.peak.items()},
     }
+    if pairs:
+        seconds = _pair_seconds(stack, final["id"], len(pairs))
+        out["pair_task_s"] = seconds
+        out["wall_over_one_pair"] = round(wall / (sum(seconds) / len(seconds)), 2)
+    return out
 
 
-def measure(n_pairs: int, seed: int, root: Path) -> dict[str, Any]:
-    """Run the one-pair and the n-pair job on one worker, then on two; return the figures."""
+def measure(n_pairs: int, seed: int, root: Path, *, single: bool = False) -> dict[str, Any]:
+    """Run the n-pair job (and with ``single`` today's one-pair job) on one worker, then two."""
     pairs = navcam_pairs(seed=seed, n_pairs=n_pairs)
-    single = pair_parts(pairs[:1])
+    one = pair_parts(pairs[:1])
     many = pair_parts(pairs)
     server = RedisProcess(root / "redis")
     server.start()
@@ -99,13 +117,11 @@ def measure(n_pairs: int, seed: int, root: Path) -> dict[str, Any]:
     results: dict[str, Any] = {"pairs": n_pairs, "seed": seed}
     try:
         stack.start_api()
-        stack.start_worker("w1")
-        results["one_worker"] = {"one_pair": _run_job(stack, single, ["w1"]), "pairs": _run_job(stack, many, ["w1"])}
-        stack.start_worker("w2")
-        results["two_workers"] = {
-            "one_pair": _run_job(stack, single, ["w1", "w2"]),
-            "pairs": _run_job(stack, many, ["w1", "w2"]),
-        }
+        for key, names in (("one_worker", ["w1"]), ("two_workers", ["w1", "w2"])):
+            stack.start_worker(names[-1])
+            results[key] = {"pairs": _run_job(stack, many, names)}
+            if single:
+                results[key]["one_pair"] = _run_job(stack, one, names)
     finally:
         stack.stop_all()
         server.stop()
@@ -114,18 +130,19 @@ def measure(n_pairs: int, seed: int, root: Path) -> dict[str, Any]:
 
 def _print(results: dict[str, Any]) -> None:
     n = results["pairs"]
-    print(f"{n}-pair job (synthetic Navcam pairs, seed {results['seed']}) through the service")
-    head = f"{'workers':<8} {'1 pair (s)':>11} {f'{n} pairs (s)':>12} {'ratio':>6}"
-    print(f"{head}  pair workers        peak RSS per worker")
+    print(f"{n}-pair job (synthetic Navcam pairs, 644 x 484, seed {results['seed']}) through the service")
+    print(f"{'workers':<8} {'job wall s':>10} {'pair tasks s':>24} {'wall/pair':>9}  pair workers      peak RSS")
     for label, key in (("1", "one_worker"), ("2", "two_workers")):
-        row = results[key]
-        one, many = row["one_pair"]["wall_s"], row["pairs"]["wall_s"]
-        rss = ", ".join(f"{k} {v} MB" for k, v in row["pairs"]["peak_rss_mb"].items())
-        ran = ",".join(row["pairs"]["pair_workers"])
-        print(f"{label:<8} {one:>11.1f} {many:>12.1f} {many / one:>6.2f}  {ran:<19} {rss}")
+        row = results[key]["pairs"]
+        tasks = " ".join(f"{t:.1f}" for t in row["pair_task_s"])
+        rss = ", ".join(f"{k} {v} MB" for k, v in row["peak_rss_mb"].items())
+        ran = ",".join(row["pair_workers"])
+        print(f"{label:<8} {row['wall_s']:>10.1f} {tasks:>24} {row['wall_over_one_pair']:>9.2f}  {ran:<17} {rss}")
+        if "one_pair" in results[key]:
+            print(f"{'':<8} today's one-pair job (marsprint.reconstruct): {results[key]['one_pair']['wall_s']:.1f} s")
     one_w, two_w = results["one_worker"]["pairs"]["wall_s"], results["two_workers"]["pairs"]["wall_s"]
     both = sorted(set(results["two_workers"]["pairs"]["pair_workers"]))
-    print(f"two workers: {one_w / two_w:.2f}x faster on the {n}-pair job; pairs ran on {', '.join(both)}")
+    print(f"two workers: {one_w / two_w:.2f}x faster on the {n}-pair job; its pairs ran on {', '.join(both)}")
 
 
 def main() -> int:
@@ -133,10 +150,11 @@ def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--pairs", type=int, default=4, help="pairs of the multi-pair job (2-8)")
     parser.add_argument("--seed", type=int, default=1)
+    parser.add_argument("--single", action="store_true", help="also time today's one-pair job")
     parser.add_argument("--out", type=Path, help="also write the figures as JSON")
     args = parser.parse_args()
     with tempfile.TemporaryDirectory(prefix="marsprint-service-pairs-") as tmp:
-        results = measure(args.pairs, args.seed, Path(tmp))
+        results = measure(args.pairs, args.seed, Path(tmp), single=args.single)
     _print(results)
     if args.out:
         args.out.parent.mkdir(parents=True, exist_ok=True)
