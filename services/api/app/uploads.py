@@ -243,6 +243,9 @@ def _option_fields(form: Any) -> dict[str, Any]:
                 # Clients send lists as repeated fields, comma lists or a JSON array.
                 items += json.loads(v) if v.strip().startswith("[") else [s for s in v.split(",") if s.strip()]
             fields[key] = [str(i).strip() for i in items]
+        elif key == "region" and values:
+            # An object-valued option: sent as JSON text ({"e_min": …, "e_max": …, "n_min": …, "n_max": …}).
+            fields[key] = json.loads(values[-1])
         elif values:
             # An empty value is refused like any other non-number, not taken as "the default":
             # `print_size_mm=` from a broken script must not quietly print at 120 mm.
@@ -299,7 +302,7 @@ async def read_upload(request: Request, settings: Settings) -> UploadRequest:
         try:
             options = parse_options(_option_fields(form))
         except json.JSONDecodeError as exc:
-            raise InvalidRequestError(f"formats: not a JSON array ({exc.msg})") from None
+            raise InvalidRequestError(f"formats or region: not valid JSON ({exc.msg})") from None
         if "dem" in form:
             return await _read_dem(form, options, settings)
         if len(form.getlist("left")) > 1 or len(form.getlist("right")) > 1:

@@ -17,7 +17,7 @@ from services.worker.sources.client import HttpClient
 from services.worker.sources.pairing import parse_sclk, select_pair
 from services.worker.sources.records import RawImage
 from shared.config import Settings
-from shared.errors import CameraModelError, InputError, SourceMalformedError
+from shared.errors import CameraModelError, CameraModelRequiredError, InputError, SourceMalformedError
 
 MISSIONS = ("msl", "m2020")
 CAMERAS = ("navcam", "hazcam_front", "hazcam_rear")
@@ -167,6 +167,14 @@ def _model(image: RawImage) -> CameraModel:
     try:
         return from_api_record(image.record)
     except CameraModelError as exc:
+        if not image.record.get("camera_model_component_list") and not (image.record.get("camera") or {}).get(
+            "camera_model_component_list"
+        ):
+            # No model in the record and no nominal one to stand in: nothing puts the pair in a frame.
+            raise CameraModelRequiredError(
+                f"record {image.image_id} carries no camera model and {image.instrument} has no nominal one",
+                image_id=image.image_id,
+            ) from None
         raise SourceMalformedError(
             f"record {image.image_id}: camera model unusable ({exc.detail})", image_id=image.image_id
         ) from None
