@@ -126,3 +126,63 @@ def test_a_pair_whose_worker_dies_runs_again_in_the_same_chord(two_workers):
         assert download_mesh(stack.base_url, job["id"]).is_watertight
     finally:
         stack.start_worker(victim)
+
+
+# --- DEM uploads: the printable stage straight from a GeoTIFF ------------------------------------
+
+
+def _geotiff(tmp_path, *, band_count: int = 1) -> bytes:
+    import numpy as np
+
+    from services.worker.pipeline.geometry.dem import Dem
+
+    if band_count == 1:
+        e, n = np.meshgrid(np.arange(80) * 0.5, np.arange(60) * 0.5)
+        height = 2.0 * np.sin(e / 6.0) * np.cos(n / 5.0) + 0.05 * e
+        shape = height.shape
+        dem = Dem(
+            height, np.full(shape, 0.05), np.ones(shape, np.int32), np.ones(shape, bool),
+            np.array([100.0, 200.0]), 0.5, "site(17)",
+        )  # fmt: skip
+        from services.worker.pipeline.export import write_dem_geotiff
+
+        write_dem_geotiff(tmp_path / "dem.tif", dem)
+        return (tmp_path / "dem.tif").read_bytes()
+    # An RGB photo saved as TIFF: a raster, but no heights and no georeference.
+    import io
+
+    from PIL import Image
+
+    buf = io.BytesIO()
+    Image.fromarray(np.zeros((40, 50, 3), np.uint8) + 120).save(buf, format="TIFF")
+    return buf.getvalue()
+
+
+def test_an_uploaded_dem_is_printed(two_workers, tmp_path):
+    files = {"dem": ("terrain.tif", _geotiff(tmp_path), "image/tiff")}
+    resp = httpx.post(f"{two_workers.base_url}/v1/jobs", files=files, data=FAST, timeout=60)
+    assert resp.status_code == 202 and resp.json()["kind"] == "dem", resp.text
+    final = wait_final(two_workers.base_url, resp.json()["id"], timeout_s=300)
+    assert final["status"] == "succeeded", final
+    assert download_mesh(two_workers.base_url, final["id"]).is_watertight
+    report = httpx.get(f"{two_workers.base_url}/v1/jobs/{final['id']}/metrics").json()
+    assert report["printable"]["watertight"] is True and report["dem"]["frame"] == "site(17)", report["dem"]
+
+
+def test_a_dem_that_is_not_a_dem_fails_with_its_code(two_workers, tmp_path):
+    files = {"dem": ("photo.tif", _geotiff(tmp_path, band_count=3), "image/tiff")}
+    resp = httpx.post(f"{two_workers.base_url}/v1/jobs", files=files, data=FAST, timeout=60)
+    assert resp.status_code == 202, resp.text
+    final = wait_final(two_workers.base_url, resp.json()["id"], timeout_s=120)
+    assert final["status"] == "failed", final
+    assert final["error"]["code"] in {"invalid_dem", "dem_bands_unsupported", "dem_not_georeferenced"}, final
+
+
+def test_a_region_outside_the_dem_fails_with_its_code(two_workers, tmp_path):
+    region = '{"e_min": 0, "e_max": 10, "n_min": 0, "n_max": 10}'  # the DEM covers e 100-140, n 200-230
+    files = {"dem": ("terrain.tif", _geotiff(tmp_path), "image/tiff")}
+    data = {**FAST, "footprint": "region", "region": region}
+    resp = httpx.post(f"{two_workers.base_url}/v1/jobs", files=files, data=data, timeout=60)
+    assert resp.status_code == 202, resp.text
+    final = wait_final(two_workers.base_url, resp.json()["id"], timeout_s=120)
+    assert final["status"] == "failed" and final["error"]["code"] == "region_outside_data", final

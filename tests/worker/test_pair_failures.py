@@ -21,7 +21,11 @@ from shared.pairs import pair_store
 from shared.schemas import JobKind, JobOptions, JobStatus, PairTaskPayload, RoverPairsSource
 from shared.storage import LocalArtifactStore, scratch_name
 from tests.pipeline.mosaic.scenes import rocky_terrain, view_points
+from tests.worker.sources import conftest as sources
 from tests.worker.sources.conftest import NasaServer
+
+# The local stand-in of NASA's raw-image APIs (fixtures of tests/worker/sources, found by name).
+nasa_server, _server_data = sources.nasa_server, sources._server_data
 
 
 @pytest.fixture
@@ -70,6 +74,7 @@ def test_a_record_without_a_camera_model_fails_its_pair(nasa_server: NasaServer,
 def _measured(jobs: JobStore, store: LocalArtifactStore, job_id: str, points: list[FramePoints]) -> None:
     pairs = pair_store(jobs)
     for index, fp in enumerate(points):
+        store.root.mkdir(parents=True, exist_ok=True)
         path = store.root / f"p{index}.npz"
         fp.save(path)
         store.put_file(job_id, scratch_name(index), path)
