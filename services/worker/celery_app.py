@@ -124,7 +124,9 @@ def prune_artifacts() -> None:
 
 def _send_dispatch(payload: dict[str, Any], queue: str, job_id: str, dispatch: int) -> None:
     # The task id stays the job id (the failure handler and `celery inspect` rely on it).
-    app.send_task(TASK_NAME, args=[payload], kwargs={"dispatch": dispatch}, queue=queue, task_id=job_id)
+    app.send_task(
+        TASK_NAME, args=[payload], kwargs={"dispatch": dispatch}, queue=queue, task_id=job_id, ignore_result=True
+    )
 
 
 def _resend_pair(state: Any, queue: str) -> None:

@@ -164,7 +164,7 @@ def send_chord(celery: Celery, job_id: str, payloads: list[PairTaskPayload], *, 
     # recording it) counts into the same chord, where each pair's one live attempt counts once.
     header.options["task_id"] = f"{job_id}:pairs"
     # The fusion runs on the cpu queue: it matches nothing, it fuses points and prints.
-    callback = celery.signature(FUSE_TASK_NAME, args=[job_id], task_id=job_id, immutable=True)
+    callback = celery.signature(FUSE_TASK_NAME, args=[job_id], task_id=job_id, immutable=True, ignore_result=True)
     chord(header)(callback)
 
 
@@ -432,7 +432,7 @@ class PairTask(Task):  # type: ignore[misc]
             pairs = pair_store(jobs)
             pairs.finish(*parsed, JobStatus.failed, error=error, attempt=None)
             if all(s.final for s in pairs.states(parsed[0])):
-                app.send_task(FUSE_TASK_NAME, args=[parsed[0]], task_id=parsed[0])
+                app.send_task(FUSE_TASK_NAME, args=[parsed[0]], task_id=parsed[0], ignore_result=True)
         except redis.RedisError as store_exc:
             logger.error("job %s pair %d: could not record its failure: %s", *parsed, store_exc)
 

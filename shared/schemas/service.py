@@ -383,7 +383,11 @@ class JobPublic(BaseModel):
     stage: str | None = Field(default=None, description="Pipeline stage running or last reached.")
     percent: float = Field(ge=0, le=100, description="Progress over the whole job, percent.")
     queue: str = Field(description="Celery queue the job was sent to (cpu or gpu).", examples=["cpu"])
-    attempts: int = Field(ge=0, description="Times a worker started it (above 1 after a worker died).")
+    attempts: int = Field(
+        ge=0,
+        description="Times a worker started it (above 1 after a worker died; a multi-pair job counts its "
+        "planning and its fusion, each pair its own attempts under `pairs`).",
+    )
     created_at: datetime = Field(description="When the job was accepted (UTC).")
     started_at: datetime | None = Field(default=None, description="When a worker last started it (UTC).")
     finished_at: datetime | None = Field(default=None, description="When it reached a final state (UTC).")

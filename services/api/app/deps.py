@@ -45,6 +45,8 @@ class JobQueue:
                 args=[payload.model_dump(mode="json")],
                 queue=queue,
                 task_id=str(payload.job_id),
+                # No result is kept for a job (the job store has its state): nothing to subscribe to.
+                ignore_result=True,
                 retry_policy={"max_retries": 2, "interval_start": 0.2, "interval_step": 0.5},
             )
         except OperationalError as exc:
