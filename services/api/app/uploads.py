@@ -245,7 +245,10 @@ def _option_fields(form: Any) -> dict[str, Any]:
             fields[key] = [str(i).strip() for i in items]
         elif key == "region" and values:
             # An object-valued option: sent as JSON text ({"e_min": …, "e_max": …, "n_min": …, "n_max": …}).
-            fields[key] = json.loads(values[-1])
+            try:
+                fields[key] = json.loads(values[-1])
+            except RecursionError:
+                raise InvalidRequestError("region: nested too deeply to be a region") from None
         elif values:
             # An empty value is refused like any other non-number, not taken as "the default":
             # `print_size_mm=` from a broken script must not quietly print at 120 mm.

@@ -240,3 +240,14 @@ def test_job_record_shows_each_pairs_progress(client, services):
     assert failed["status"] == "failed" and failed["error"]["code"] == "no_texture"
     listed = client.get("/v1/jobs").json()["items"][0]
     assert listed["id"] == job_id and len(listed["pairs"]) == 2
+
+
+def test_region_is_sent_as_json_text(client, services, pair):
+    region = {"e_min": -2.0, "e_max": 2.0, "n_min": 1.0, "n_max": 5.0}
+    resp = multi_upload(client, pair, 2, data={"footprint": "region", "region": json.dumps(region)})
+    assert resp.status_code == 202, resp.text
+    ((payload, _),) = services.queue.sent
+    assert payload.options.region is not None and payload.options.region.model_dump() == region
+    for bad in ("{not json", "[" * 5000 + "]" * 5000, "[1, 2]"):
+        data = {"footprint": "region", "region": bad}
+        assert_error(multi_upload(client, pair, 2, data=data), 422, "invalid_request")
