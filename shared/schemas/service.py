@@ -138,7 +138,10 @@ class RoverSource(BaseModel):
     camera: RoverCamera = Field(default=RoverCamera.navcam, description="Stereo camera.")
 
 
-_Sclk = Annotated[str, BeforeValidator(_sclk_to_str), Field(pattern=_SCLK)]
+_SCLK_SCHEMA = {
+    "anyOf": [{"type": "string", "pattern": _SCLK}, {"type": "integer", "minimum": 0, "maximum": 10**12 - 1}]
+}
+_Sclk = Annotated[str, BeforeValidator(_sclk_to_str), WithJsonSchema(_SCLK_SCHEMA), Field(pattern=_SCLK)]
 
 
 class RoverPairsSource(BaseModel):
@@ -151,7 +154,14 @@ class RoverPairsSource(BaseModel):
             "examples": [
                 {"mission": "m2020", "sol": 395, "camera": "navcam", "sclks": ["702014201", "702014300"]},
                 {"mission": "m2020", "sol": 395, "camera": "navcam", "all_at_position": True, "sclk": "702014201"},
-            ]
+            ],
+            # Exactly one selection: named clocks, or every pair at a position (its anchor optional).
+            "oneOf": [
+                {"required": ["sclks"], "properties": {"sclks": {"type": "array"}, "all_at_position": {"const": False},
+                                                       "sclk": {"type": "null"}}},
+                {"required": ["all_at_position"], "properties": {"all_at_position": {"const": True},
+                                                                 "sclks": {"type": "null"}}},
+            ],  # fmt: skip
         },
     )
 
@@ -161,6 +171,8 @@ class RoverPairsSource(BaseModel):
     sclks: list[_Sclk] | None = Field(
         default=None,
         min_length=1,
+        max_length=MAX_PAIRS_CEILING,
+        json_schema_extra={"uniqueItems": True},
         description="Spacecraft clocks of the pairs (distinct; at most `max_pairs_per_job`, see /v1/limits).",
     )
     all_at_position: bool = Field(
@@ -230,17 +242,16 @@ class JobUpload(JobOptions):
                     "print_size_mm": 100,
                     "formats": ["stl", "3mf"],
                 }
-            ]
+            ],
         }
     )
 
-    left: _File = Field(
-        default=None,
-        description="Left image (PNG, JPEG or TIFF): rectified, or raw with `left_model`.  Required unless `dem` "
-        "is sent; repeat `left`, `right`, `left_model`, `right_model` in order for several pairs (each pair "
-        "then needs its camera models, and they are fused into one terrain).",
+    left: bytes = Field(
+        description="Left image (PNG, JPEG or TIFF): rectified, or raw with `left_model`.  Repeat `left`, `right`, "
+        "`left_model`, `right_model` in order for several pairs (each pair then needs its camera models, and "
+        "they are fused into one terrain).  A DEM upload sends `dem` instead of the images.",
     )
-    right: _File = Field(default=None, description="Right image, same size as its left.")
+    right: bytes = Field(description="Right image, same size as its left.")
     calibration: _File = Field(
         default=None,
         description="Calibration JSON (file or text field): fx, fy, cx, cy, baseline_m, width, height. "
@@ -254,8 +265,8 @@ class JobUpload(JobOptions):
     right_model: _File = Field(default=None, description="Camera model of the right image.")
     dem: _File = Field(
         default=None,
-        description="A GeoTIFF DEM (heights in metres) to print directly, instead of images; pick the ground "
-        "with `region` and `footprint`.",
+        description="A GeoTIFF DEM (heights in metres) to print directly, instead of images (a calibration or "
+        "camera models sent with it are not used); pick the ground with `region` and `footprint`.",
     )
 
 

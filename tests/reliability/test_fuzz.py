@@ -39,6 +39,9 @@ MAX_EXAMPLES = 400
 
 schema = schemathesis.openapi.from_path(SPEC)
 LEFT, RIGHT, CALIB = pair_bytes(64, 48)
+#: Upload parts whose rules the document cannot state: a camera model for each eye or for neither,
+#: a DEM instead of the images (not beside them).
+_RELATED_PARTS = {"left_model", "right_model", "dem"}
 #: What the document's upload example shows in place of image bytes.
 PLACEHOLDER = "<PNG/JPEG/TIFF bytes>"
 
@@ -82,8 +85,35 @@ def what_the_schema_cannot_say(context: Any, body: Any) -> Any:
             if isinstance(value, (bytes, Binary)) or value == PLACEHOLDER:
                 out[name] = Binary(real)
         out.update(_ordered_depths(out))
+        out.update(_footprint_of_region(out))
     elif isinstance(out.get("options"), dict):
-        out["options"] = {**out["options"], **_ordered_depths(out["options"])}
+        out["options"] = {**out["options"], **_ordered_depths(out["options"]), **_footprint_of_region(out["options"])}
+    return out
+
+
+def _footprint_of_region(options: dict[str, Any]) -> dict[str, Any]:
+    # footprint=region goes with a region and a region with footprint=region: the schema states
+    # each field's values, not that pairing.  A valid footprint value is swapped for another valid one.
+    footprint, region = options.get("footprint"), options.get("region")
+    choices = {"measured", "rectangle", "disc", "bbox", "region"}
+    if footprint is not None and (not isinstance(footprint, str) or footprint not in choices):
+        return {}
+    out: dict[str, Any] = {}
+    if region is not None and footprint != "region":
+        out["footprint"] = "region"
+    if region is None and footprint == "region":
+        out["footprint"] = "measured"
+    if isinstance(region, dict):
+        # The bounds' order, like the depths': only finite numbers are put in order.
+        fixed = dict(region)
+        for low, high in (("e_min", "e_max"), ("n_min", "n_max")):
+            a, b = fixed.get(low), fixed.get(high)
+            numbers = all(isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) for v in (a, b))
+            if numbers and a > b:
+                fixed[low], fixed[high] = b, a
+            elif numbers and a == b:
+                fixed[high] = math.nextafter(float(a), math.inf)
+        out["region"] = fixed
     return out
 
 
@@ -111,6 +141,10 @@ def test_the_api_conforms_to_its_document(case: Any, app: FastAPI, figures: Figu
         # text ("<PNG/JPEG/TIFF bytes>"), stock files and boundary depths, not through map_body:
         # every check but "schema-valid data is accepted" applies to them; the fuzzing phase
         # checks that one too.
+        excluded.append(positive_data_acceptance)
+    elif case.media_type == "multipart/form-data" and isinstance(case.body, dict) and _RELATED_PARTS & case.body.keys():
+        # Camera models come in pairs and a DEM replaces the images: rules between parts that JSON
+        # Schema states only with combinators this generator cannot fill with binary parts.
         excluded.append(positive_data_acceptance)
     if _empty_multipart_list(case):
         # A multipart form cannot carry an empty list: a field "mutated" to [] is sent as no part

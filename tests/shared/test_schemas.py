@@ -61,8 +61,8 @@ def test_job_upload_documents_files_and_every_option():
     for part in ("left", "right", "calibration", "left_model", "right_model", "dem"):
         assert schema["properties"][part]["format"] == "binary"
     assert set(JobOptions.model_fields) <= set(schema["properties"])
-    # left/right are required unless a DEM is sent: the route checks that, the schema cannot.
-    assert not schema.get("required")
+    # left/right are required (a DEM upload sends `dem` instead: the route checks that, the schema cannot).
+    assert set(schema["required"]) == {"left", "right"}
 
 
 def test_task_inputs_only_take_fixed_names():

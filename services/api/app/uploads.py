@@ -392,8 +392,8 @@ async def _read_pairs(form: Any, options: JobOptions, settings: Settings) -> Upl
 
 
 async def _read_dem(form: Any, options: JobOptions, settings: Settings) -> UploadRequest:
-    if any(name in form for name in ("left", "right", "left_model", "right_model", "calibration")):
-        raise InvalidRequestError("dem: send a DEM alone, or images (not both)")
+    if any(name in form for name in ("left", "right")):
+        raise InvalidRequestError("dem: send a DEM or images, not both")
     data = await _read_part(form["dem"], "dem", settings.max_upload_bytes)
     if not (data.startswith(b"II*\x00") or data.startswith(b"MM\x00*") or data[:4] in (b"II+\x00", b"MM\x00+")):
         raise ImageFormatError("dem is not a GeoTIFF (content sniffed from its bytes)", name="dem")
