@@ -155,13 +155,6 @@ class RoverPairsSource(BaseModel):
                 {"mission": "m2020", "sol": 395, "camera": "navcam", "sclks": ["702014201", "702014300"]},
                 {"mission": "m2020", "sol": 395, "camera": "navcam", "all_at_position": True, "sclk": "702014201"},
             ],
-            # Exactly one selection: named clocks, or every pair at a position (its anchor optional).
-            "oneOf": [
-                {"required": ["sclks"], "properties": {"sclks": {"type": "array"}, "all_at_position": {"const": False},
-                                                       "sclk": {"type": "null"}}},
-                {"required": ["all_at_position"], "properties": {"all_at_position": {"const": True},
-                                                                 "sclks": {"type": "null"}}},
-            ],  # fmt: skip
         },
     )
 

@@ -88,7 +88,25 @@ def what_the_schema_cannot_say(context: Any, body: Any) -> Any:
         out.update(_footprint_of_region(out))
     elif isinstance(out.get("options"), dict):
         out["options"] = {**out["options"], **_ordered_depths(out["options"]), **_footprint_of_region(out["options"])}
+    if isinstance(out.get("source"), dict) and "sclk" not in out["source"] or _pairs_source(out.get("source")):
+        out["source"] = {**out["source"], **_one_selection(out["source"])}
     return out
+
+
+def _pairs_source(source: Any) -> bool:
+    return isinstance(source, dict) and ("sclks" in source or "all_at_position" in source)
+
+
+def _one_selection(source: dict[str, Any]) -> dict[str, Any]:
+    # Several pairs are named by clocks or by "every pair at the position", exactly one of the two
+    # (the anchor clock only with the latter): a rule between fields the schema cannot state.
+    clocks, every = source.get("sclks"), source.get("all_at_position")
+    if every not in (None, True, False) or (clocks is not None and not isinstance(clocks, list)):
+        return {}
+    if isinstance(clocks, list):
+        fixed: dict[str, Any] = {"all_at_position": False} if every else {}
+        return {**fixed, "sclk": None} if source.get("sclk") is not None else fixed
+    return {"all_at_position": True}
 
 
 def _footprint_of_region(options: dict[str, Any]) -> dict[str, Any]:

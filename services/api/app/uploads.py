@@ -246,9 +246,13 @@ def _option_fields(form: Any) -> dict[str, Any]:
         elif key == "region" and values:
             # An object-valued option: sent as JSON text ({"e_min": …, "e_max": …, "n_min": …, "n_max": …}).
             try:
-                fields[key] = json.loads(values[-1])
+                region = json.loads(values[-1])
             except RecursionError:
                 raise InvalidRequestError("region: nested too deeply to be a region") from None
+            if not isinstance(region, dict):
+                # Leave the field out for no region: in a form, "null" is also just four letters.
+                raise InvalidRequestError('region: a JSON object {"e_min", "e_max", "n_min", "n_max"} (metres)')
+            fields[key] = region
         elif values:
             # An empty value is refused like any other non-number, not taken as "the default":
             # `print_size_mm=` from a broken script must not quietly print at 120 mm.
