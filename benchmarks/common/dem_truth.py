@@ -21,7 +21,7 @@ from services.worker.pipeline.geometry.raster import rasterize_top
 FloatArray = npt.NDArray[np.float64]
 BoolArray = npt.NDArray[np.bool_]
 
-__all__ = ["PrintTop", "camera_to_rover_enu", "laplacian_rms", "mesh_top", "resample", "top_metrics"]
+__all__ = ["PrintTop", "camera_to_rover_enu", "laplacian_rms", "mesh_top", "printed_top", "resample", "top_metrics"]
 
 
 @dataclass(frozen=True)
@@ -154,6 +154,27 @@ def top_metrics(
     return out
 
 
+def printed_top(mesh: Any, transform: FloatArray, cell_m: float) -> PrintTop:
+    """The top of a printable solid, mapped back from print millimetres to the ground's metres.
+
+    Parameters
+    ----------
+    mesh : Mesh
+        The watertight print (millimetres; ``observed`` and, for DEM prints, ``sigma`` in mm).
+    transform : (4, 4) float64
+        Ground metres → print millimetres (a scale per axis and a shift: ``PrintableResult.transform``).
+    cell_m : float
+        Grid cell, metres (the DEM cell the print was made on).
+    """
+    inverse = np.linalg.inv(np.asarray(transform, float))
+    vertices = np.asarray(mesh.vertices, float) @ inverse[:3, :3].T + inverse[:3, 3]
+    sigma = None
+    if getattr(mesh, "sigma", None) is not None:
+        sigma = np.asarray(mesh.sigma, float) / float(transform[2, 2])  # print mm of height → metres
+    lo, hi = vertices[:, :2].min(axis=0), vertices[:, :2].max(axis=0)
+    return mesh_top(vertices, mesh.faces, mesh.observed, cell_m, (lo[0], lo[1], hi[0], hi[1]), sigma)
+
+
 def camera_to_rover_enu(points: FloatArray, rotation_cam_to_rover: FloatArray, centre_rover: FloatArray) -> FloatArray:
     """Points of the pipeline's camera frame (x right, y up, z forward) in rover (e, n, u) metres.
 
@@ -172,6 +193,7 @@ def mesh_top(
     observed: BoolArray,
     cell_m: float,
     bounds: tuple[float, float, float, float],
+    sigma: FloatArray | None = None,
 ) -> PrintTop:
     """Rasterise a height-field mesh's top onto a grid (the top of today's single-pair print).
 
@@ -181,16 +203,26 @@ def mesh_top(
         (e, n, u) metres.
     faces : (m, 3) int64
     observed : (n,) bool
-        Per-vertex measured flag; a cell is measured when every corner of its top triangle is.
+        Per-vertex measured flag; a cell takes its nearest top corner's.
     cell_m : float
     bounds : (e_min, n_min, e_max, n_max)
         Grid extent, metres.
+    sigma : (n,) float64, optional
+        Per-vertex height sigma, metres (interpolated into the cells; NaN where absent).
     """
     e0, n0, e1, n1 = bounds
     shape = (int(np.ceil((n1 - n0) / cell_m)) + 1, int(np.ceil((e1 - e0) / cell_m)) + 1)
     origin = np.array([e0, n0])
-    height, face, _ = rasterize_top(np.asarray(vertices, float), np.asarray(faces), origin, cell_m, shape)
+    height, face, weights = rasterize_top(np.asarray(vertices, float), np.asarray(faces), origin, cell_m, shape)
     inside = face >= 0
     measured = np.zeros(shape, dtype=bool)
-    measured[inside] = np.all(np.asarray(observed)[np.asarray(faces)[face[inside]]], axis=1)
-    return PrintTop(height, inside, measured, np.full(shape, np.nan), origin, float(cell_m))
+    # A cell takes the flag of its nearest corner (the largest barycentric weight): the share of
+    # measured cells then equals the share of measured top vertices on a node-aligned grid.
+    nearest = np.argmax(np.nan_to_num(weights[inside], nan=-1.0), axis=1)
+    corners = np.asarray(faces)[face[inside]]
+    measured[inside] = np.asarray(observed)[corners[np.arange(corners.shape[0]), nearest]]
+    cell_sigma = np.full(shape, np.nan)
+    if sigma is not None:
+        corners = np.asarray(sigma, float)[np.asarray(faces)[face[inside]]]  # (k, 3)
+        cell_sigma[inside] = np.sum(corners * weights[inside], axis=1)
+    return PrintTop(height, inside, measured, cell_sigma, origin, float(cell_m))

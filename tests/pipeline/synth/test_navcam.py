@@ -148,7 +148,7 @@ def test_neighbouring_pairs_overlap_by_a_few_degrees(panorama: NavcamPanorama) -
         )
         seen.append(cells)
     shared = len(seen[0] & seen[1])
-    assert 0.02 * len(seen[0]) < shared < 0.4 * len(seen[0])
+    assert 0.05 * len(seen[0]) < shared < 0.6 * len(seen[0])
 
 
 def test_frames_are_textured_and_carry_record_like_sources(panorama: NavcamPanorama) -> None:
@@ -157,7 +157,7 @@ def test_frames_are_textured_and_carry_record_like_sources(panorama: NavcamPanor
         assert ground.std() > 8.0 and 60 < np.median(ground) < 160
         src = pair.source
         assert {"site", "drive", "rover_xyz", "rover_attitude", "sclk", "sol"} <= set(src)
-        assert src["mast_azimuth_deg"] == pytest.approx((357.819 + 42.0 * k) % 360)
+        assert src["mast_azimuth_deg"] == pytest.approx((357.819 + 30.0 * k) % 360)
     a, b = panorama.pairs
     assert a.source["sclk"] != b.source["sclk"] and a.source["site"] == b.source["site"]
 

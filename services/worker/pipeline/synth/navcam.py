@@ -11,8 +11,10 @@ models about its azimuth axis, which sits at rover (x, y) = (0.805, 0.559) m: th
 axis that carries sol 395's first pair onto its second (sclk 702014384, 74.74° further round),
 solved from the two pairs' camera centres (both eyes agree within 0.4 mm).
 
-A panorama of N pairs pans by ``step_deg`` (default 42°: a tile spans ≈ 45–53° of azimuth, so
-neighbours overlap by a few degrees) over a procedural terrain of rocks, craters and ripples
+A panorama of N pairs pans by ``step_deg`` (default 30°: a tile spans ≈ 45–53° of azimuth, but a
+matcher loses the left image's first max-disparity columns, ≈ 15°, so what is measured spans
+≈ 35° and neighbours overlap by a few degrees, like a rover's tightly spaced mosaic) over a
+procedural terrain of rocks, craters and ripples
 (:mod:`.panorama`), each frame ray-cast through its own model (distortion included), shaded
 and digitised like the single-view scenes.  Each pair carries its models and a ``source`` like
 a real record's (site, drive, rover position and attitude), so the pipeline rectifies and
@@ -247,7 +249,7 @@ def make_panorama(
     seed: int = 0,
     n_pairs: int = 8,
     *,
-    step_deg: float = 42.0,
+    step_deg: float = 30.0,
     binning: int = 1,
     features: tuple[str, ...] = FEATURES,
     dem_radius_m: float = 12.0,
@@ -262,7 +264,7 @@ def make_panorama(
         Non-negative; the same arguments give identical arrays.  The terrain and sun depend on
         the seed alone, so a panorama of fewer pairs shows the first pairs of a larger one.
     n_pairs : int
-        Mast positions, 1–8 (eight 42° steps go all the way round).
+        Mast positions, 1–8.
     step_deg : float
         Mast azimuth step between pairs, degrees (pair k is panned by k · step_deg).
     binning : int
