@@ -5,7 +5,7 @@ PY := $(VENV)/bin/python
 export PYTHONUNBUFFERED := 1
 
 .PHONY: setup demo test test-fast lint bench bench-ablation bench-middlebury bench-quick up down openapi clean \
-	bench-mars bench-completion bench-endtoend bench-printable bench-speed bench-report
+	bench-mars bench-completion bench-endtoend bench-printable bench-speed bench-report bench-mosaic
 
 setup:
 	bash scripts/setup.sh
@@ -54,6 +54,10 @@ bench-printable: setup
 
 bench-speed: setup
 	$(PY) -m benchmarks.speed $(ARGS)
+
+# Synthetic Navcam panoramas (N = 1, 2, 4, 8 pairs, 3 seeds) against their true DEM, and sol 395 (~30 min on 2 cores).
+bench-mosaic: setup
+	$(PY) -m benchmarks.mosaic $(ARGS)
 
 bench-report: setup
 	$(PY) -m benchmarks.report $(ARGS)

@@ -60,11 +60,24 @@ def plan(quick: bool, results: Path, data_root: Path) -> list[tuple[str, list[st
     steps += [
         ("mars", ["benchmarks.mars", *rover, "--out", str(results / "mars.json"), *q]),
         ("completion_real", ["benchmarks.completion_real", *rover, "--out", str(results / "completion_real.json"), *q]),
-        ("ablation", ["benchmarks.ablation", "--methods", ablation_methods, "--out", str(results / "ablation.json"),
-                      *q]),
+        (
+            "ablation",
+            ["benchmarks.ablation", "--methods", ablation_methods, "--out", str(results / "ablation.json"), *q],
+        ),
         ("endtoend", ["benchmarks.endtoend", "--out", str(results / "endtoend.json"), *q]),
         ("printable", ["benchmarks.printable", *rover, "--out", str(results / "printable.json"), *q]),
         ("speed", ["benchmarks.speed", *rover, "--out", str(results / "speed.json"), *q]),
+        (
+            "mosaic",
+            [
+                "benchmarks.mosaic",
+                *rover,
+                "--out",
+                str(results / "mosaic.json"),
+                *q,
+                *(["--preview-dir", str(results.parent / "img")] if quick else []),
+            ],
+        ),
     ]
     return steps
 

@@ -21,7 +21,7 @@ from services.worker.pipeline.geometry.raster import rasterize_top
 FloatArray = npt.NDArray[np.float64]
 BoolArray = npt.NDArray[np.bool_]
 
-__all__ = ["PrintTop", "camera_to_rover_enu", "laplacian_rms", "mesh_top", "printed_top", "resample", "top_metrics"]
+__all__ = ["PrintTop", "laplacian_rms", "mesh_top", "printed_top", "resample", "top_metrics"]
 
 
 @dataclass(frozen=True)
@@ -173,18 +173,6 @@ def printed_top(mesh: Any, transform: FloatArray, cell_m: float) -> PrintTop:
         sigma = np.asarray(mesh.sigma, float) / float(transform[2, 2])  # print mm of height → metres
     lo, hi = vertices[:, :2].min(axis=0), vertices[:, :2].max(axis=0)
     return mesh_top(vertices, mesh.faces, mesh.observed, cell_m, (lo[0], lo[1], hi[0], hi[1]), sigma)
-
-
-def camera_to_rover_enu(points: FloatArray, rotation_cam_to_rover: FloatArray, centre_rover: FloatArray) -> FloatArray:
-    """Points of the pipeline's camera frame (x right, y up, z forward) in rover (e, n, u) metres.
-
-    ``rotation_cam_to_rover`` maps vision-convention camera vectors (x right, y down, z
-    forward) to the JPL rover frame (x forward, y right, z down); ``centre_rover`` is the
-    rectified left camera's centre in that frame.
-    """
-    vision = np.column_stack([points[:, 0], -points[:, 1], points[:, 2]])
-    rover = vision @ np.asarray(rotation_cam_to_rover, float).T + np.asarray(centre_rover, float)
-    return np.column_stack([rover[:, 1], rover[:, 0], -rover[:, 2]])
 
 
 def mesh_top(

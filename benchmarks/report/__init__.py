@@ -8,7 +8,7 @@ is measured here: a table whose results file is missing says so.  The figures ar
 the downsampled maps the benchmarks store in their JSON.
 
 Modules: one per section (``middlebury``, ``mars``, ``completion``, ``ablation``,
-``printable``, ``speed``), ``helpers`` (tables, colours, figures) and ``document`` (header,
+``printable``, ``speed``, ``job_speed``, ``mosaic``), ``helpers`` (tables, colours, figures) and ``document`` (header,
 order, notes, command line).
 """
 

@@ -14,6 +14,7 @@ from benchmarks.report.completion import completion_section
 from benchmarks.report.job_speed import job_speed_section
 from benchmarks.report.mars import mars_section
 from benchmarks.report.middlebury import middlebury_section
+from benchmarks.report.mosaic import mosaic_section
 from benchmarks.report.printable import printable_section
 from benchmarks.report.speed import speed_section
 
@@ -68,6 +69,7 @@ def build(results_dir: Path, img_dir: Path) -> str:
     lines += printable_section(load("printable"))
     lines += speed_section(load("speed"), img_dir)
     lines += job_speed_section(load("job_speed"))
+    lines += mosaic_section(load("mosaic"), img_dir)
     lines += [NOTES]
     return "\n".join(lines).rstrip() + "\n"
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from benchmarks.common.dem_truth import PrintTop, camera_to_rover_enu, laplacian_rms, mesh_top, resample, top_metrics
+from benchmarks.common.dem_truth import PrintTop, laplacian_rms, mesh_top, resample, top_metrics
 from services.worker.pipeline.geometry.dem import Dem
 
 
@@ -77,11 +77,7 @@ def test_laplacian_of_a_paraboloid() -> None:
     assert count == (axis.size - 2) ** 2
 
 
-def test_mesh_top_and_camera_frame_change() -> None:
-    # A camera looking north, level, 2 m up: its forward axis is rover x, its right is rover y.
-    rot = np.array([[0.0, 0.0, 1.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])  # vision camera → rover
-    pts = camera_to_rover_enu(np.array([[1.0, -2.0, 5.0]]), rot, np.array([0.0, 0.0, -2.0]))
-    assert pts[0] == pytest.approx([1.0, 5.0, 0.0])
+def test_mesh_top_rasterises_the_top_with_its_measured_flags() -> None:
     # Two triangles over the unit square, one corner inferred.
     v = np.array([[0, 0, 0.0], [1, 0, 0.0], [1, 1, 1.0], [0, 1, 1.0]])
     f = np.array([[0, 1, 2], [0, 2, 3]])
@@ -89,3 +85,22 @@ def test_mesh_top_and_camera_frame_change() -> None:
     assert top.inside.all()
     assert top.height[:, 0] == pytest.approx(np.arange(5) * 0.25)
     assert top.measured[0, -1] and not top.measured[-1, 0]
+
+
+def test_printed_top_maps_a_dem_print_back_to_the_dem() -> None:
+    from benchmarks.common.dem_truth import printed_top
+    from services.worker.pipeline import printable
+    from services.worker.pipeline.params import DEFAULT_PARAMS
+
+    cell = 0.05
+    axis = np.arange(-3.0, 3.0 + cell / 2, cell)
+    e, n = np.meshgrid(axis, axis)
+    h = 0.2 * np.exp(-(e**2 + n**2) / 2.0) + 0.02 * e
+    measured = e < 1.5
+    dem = Dem(h, np.full(h.shape, 0.01), measured.astype(np.int32), measured, np.array([axis[0], axis[0]]), cell, "t")
+    printed = printable.print_dem(dem, DEFAULT_PARAMS.printing, footprint="bbox", vertical_exaggeration=2.0)
+    top = printed_top(printed.mesh, printed.transform, float(printed.report.get("dem_cell_m", cell)))
+    m = top_metrics(top, dem, radius_m=2.5)
+    assert m["error_p95_m"] < 0.005  # heights back in metres, exaggeration undone
+    assert m["measured_fraction"] == pytest.approx(np.mean(measured[np.hypot(e, n) <= 2.5]), abs=0.03)
+    assert m["sigma_median_m"] == pytest.approx(0.01, rel=0.05)

@@ -26,11 +26,12 @@ def test_document_has_every_section_and_says_what_is_missing(tmp_path: Path) -> 
         "## 5. Printable",
         "## 6. Speed",
         "### 6b.",
+        "## 7. Terrain from many views",
     ):
         assert heading in text
     # The Mars table puts the study's figures beside ours; absent benchmarks are named, not invented.
     assert "study paper (100 Curiosity pairs)" in text and "**marsprint best**" in text
-    assert text.count("_Not run:") == 7
+    assert text.count("_Not run:") == 8
     assert (tmp_path / "img" / "mars_disparity.png").stat().st_size > 1000
 
 

@@ -7,7 +7,16 @@ from benchmarks import run_all
 
 def test_plan_without_data_uses_fallbacks(tmp_path: Path) -> None:
     steps = dict(run_all.plan(True, tmp_path, tmp_path / "absent"))
-    assert list(steps) == ["middlebury", "mars", "completion_real", "ablation", "endtoend", "printable", "speed"]
+    assert list(steps) == [
+        "middlebury",
+        "mars",
+        "completion_real",
+        "ablation",
+        "endtoend",
+        "printable",
+        "speed",
+        "mosaic",
+    ]
     assert "--skimage" in steps["middlebury"]  # no Middlebury folder: scikit-image's Motorcycle
     for name, args in steps.items():
         assert "--quick" in args or name == "ablation"
