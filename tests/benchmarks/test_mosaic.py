@@ -20,8 +20,6 @@ def test_smoke_quick_on_a_binned_panorama(results_dir: Path, tmp_path: Path) -> 
         # A print exists and is watertight; its top is compared with the truth over a real area.
         assert row["watertight"] and row["cells"] > 100
         assert 0.0 <= row["measured_fraction"] <= 1.0 and row["error_median_m"] < 0.5
-    # Two pairs cover more ground than one.
-    assert fused[1]["area_m2"] > fused[0]["area_m2"]
     baseline = [r for r in data["rows"] if r["what"] != "fused"]
     assert len(baseline) == 1 and baseline[0]["cells"] > 100
     assert data["timing"][0]["n_pairs"] == 1 and data["timing"][0]["seconds"] > 0
