@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import resource
 import subprocess
 import sys
@@ -205,9 +206,25 @@ def summarise(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
     return out
 
 
+#: A whole-job timing measured within this many seconds (same frames, same code) is reused: on a
+#: shared 2-core machine the 8-pair job alone takes ~10 min, so a run may time its jobs beside the
+#: accuracy part (``--time-job N`` started by hand) and pick the figures up here.
+TIMING_REUSE_S = 3600.0
+
+
+def _timing_cache(seed: int, n_pairs: int, binning: int) -> Path:
+    from benchmarks.common.navcam_cache import _code_hash
+
+    return common.CACHE_DIR / "navcam" / f"timing-seed{seed}-n{n_pairs}-bin{binning}-{_code_hash()}.json"
+
+
 def time_job(seed: int, n_pairs: int, binning: int) -> dict[str, Any]:
     """One whole ``reconstruct_mosaic`` job of the first ``n_pairs`` pairs, in this (fresh) process."""
     from services.worker.pipeline import mosaic
+
+    cache = _timing_cache(seed, n_pairs, binning)
+    if cache.is_file() and time.time() - cache.stat().st_mtime < TIMING_REUSE_S:
+        return {**json.loads(cache.read_text()), "reused": True}
 
     pano = cached_panorama(seed, n_pairs, binning, render=False)
     jobs = run_inputs(pano)[:n_pairs]
@@ -216,8 +233,12 @@ def time_job(seed: int, n_pairs: int, binning: int) -> dict[str, Any]:
         report = mosaic.reconstruct_mosaic(jobs, job_context(Path(tmp)))
         wall, cpu = time.perf_counter() - t0, time.process_time() - c0
     peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
-    return {"n_pairs": n_pairs, "seconds": wall, "cpu_seconds": cpu, "peak_rss_mb": peak,
-            "watertight": bool((report.model_dump(mode="json").get("printable") or {}).get("watertight"))}  # fmt: skip
+    out = {"n_pairs": n_pairs, "seconds": wall, "cpu_seconds": cpu, "peak_rss_mb": peak,
+           "watertight": bool((report.model_dump(mode="json").get("printable") or {}).get("watertight")),
+           "measured_at": time.strftime("%Y-%m-%d %H:%M:%S"), "loadavg_1m": os.getloadavg()[0]}  # fmt: skip
+    cache.parent.mkdir(parents=True, exist_ok=True)
+    cache.write_text(json.dumps(out))
+    return out
 
 
 def timing_rows(seed: int, counts: list[int], binning: int) -> list[dict[str, Any]]:
