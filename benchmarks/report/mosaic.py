@@ -49,6 +49,8 @@ def mosaic_section(data: dict[str, Any] | None, img_dir: Path) -> list[str]:
         "Means over the seeds.",
         "",
     ]
+    if data.get("partial"):
+        out += [f"**Partial run**: {data['partial']}.", ""]
     rows = [[r["what"], str(r["n_pairs"]), str(r["seeds"]), *cells(r, COLS)] for r in summary]
     rows.append(
         ["target", "", "", f"≤ {t['error_median_m']}", f"≤ {t['error_p95_m']}", "", f"≥ {t['measured_fraction']}",
