@@ -178,6 +178,16 @@ class PrintableReport(BaseModel):
     winding_consistent: bool = _f("Every edge is traversed once in each direction.")
     euler_number: int = _f("V − E + F (2 for one closed genus-0 solid).")
     repair_deviation: RepairDeviation = _f("How far the solid moved the measured geometry.")
+    footprint: str | None = _f("Solid route: the footprint printed (measured, rectangle, disc, bbox, region).",
+                               default=None)  # fmt: skip
+    measured_fraction: float | None = _f("Area fraction of the terrain top that is measured (1 − inferred).",
+                                         default=None)  # fmt: skip
+    sigma_top_mm: dict[str, float | None] | None = _f(
+        "DEM prints: height sigma of the top at print scale, mm ({mean, p95}).", default=None
+    )
+    sigma_top_cm: dict[str, float | None] | None = _f(
+        "DEM prints: height sigma of the top, real centimetres ({mean, p95}).", default=None
+    )
 
 
 class GroundTruthReport(BaseModel):
@@ -277,12 +287,19 @@ class MosaicReport(BaseModel):
     frame: str = _f("The common frame of the DEM (rover of one site/drive, a site, or a camera).")
     cell_m: float = _f("DEM cell size, metres.")
     dem_shape: list[int] = _f("DEM rows, columns.")
-    scale_mm_per_m: float = _f("Print millimetres per metre of ground.")
-    measured_fraction_top: float | None = _f("Measured share of the DEM cells under the print top.", default=None)
-    sigma_top_mean_mm: float | None = _f("Mean 1-σ height of the top at print scale, mm.", default=None)
-    sigma_top_p95_mm: float | None = _f("95th percentile 1-σ height of the top at print scale, mm.", default=None)
-    sigma_top_mean_cm: float | None = _f("Mean 1-σ height of the top, real centimetres.", default=None)
-    sigma_top_p95_cm: float | None = _f("95th percentile 1-σ height of the top, real centimetres.", default=None)
+    scale_mm_per_m: float = _f(
+        "Print millimetres per metre over the whole fused DEM (the print's own scale follows its footprint)."
+    )
+    measured_fraction_top: float | None = _f(
+        "Measured share of the print top (of the DEM's data cells until the DEM is printed).", default=None
+    )
+    sigma_top_mean_mm: float | None = _f("Mean 1-σ height of the print top at print scale, mm.", default=None)
+    sigma_top_p95_mm: float | None = _f("95th percentile 1-σ height of the print top at print scale, mm.", default=None)
+    sigma_top_mean_cm: float | None = _f("Mean 1-σ height of the print top, real centimetres.", default=None)
+    sigma_top_p95_cm: float | None = _f("95th percentile 1-σ height of the print top, real centimetres.", default=None)
+    dem_measured_fraction: float | None = _f(
+        "Measured share of the fused DEM's data cells (measured + filled interior holes).", default=None
+    )
     overlap_cells: int = _f("Cells measured by two pairs or more.", default=0)
     overlap_disagreement_median_m: float | None = _f("Median |h_a − h_b| over overlap cells, metres.", default=None)
     overlap_disagreement_p95_m: float | None = _f(
@@ -315,10 +332,6 @@ class MetricsReport(BaseModel):
     dem: dict[str, Any] | None = _f(
         "DEM prints only (a fused or uploaded DEM): shape, cell_m, origin_m, frame, data_fraction, "
         "measured_fraction, sigma_m {mean, p95}, samples.",
-        default=None,
-    )
-    mosaic: dict[str, Any] | None = _f(
-        "Multi-pair jobs only: per-pair facts, failed pairs, cross-pair disagreement in the overlaps.",
         default=None,
     )
     printable: PrintableReport = _f("The printable solid.")

@@ -4,7 +4,7 @@ The DEM comes fused from many stereo pairs (:mod:`services.worker.pipeline.mosai
 (:func:`~services.worker.pipeline.inputs.load_dem`).  Like :func:`~services.worker.pipeline.run.reconstruct`,
 this module owns stage order, progress, cancellation at stage boundaries and timing (with
 ``run``'s stage helper and clock); the print is :func:`~services.worker.pipeline.printable.print_dem`,
-the files :func:`~services.worker.pipeline.export.write_dem_artifacts`, the report
+the files :func:`~services.worker.pipeline.demfiles.write_dem_artifacts`, the report
 :func:`~services.worker.pipeline.report.measure_dem`.
 """
 
@@ -12,7 +12,7 @@ from __future__ import annotations
 
 from typing import Any
 
-from services.worker.pipeline import export, printable, report
+from services.worker.pipeline import demfiles, printable, report
 from services.worker.pipeline.geometry.dem import Dem
 from services.worker.pipeline.resources import StageClock
 from services.worker.pipeline.run import RunContext, _stage
@@ -66,7 +66,7 @@ def print_dem_job(
         )  # fmt: skip
     with _stage(ctx, clock, "export"):
         header = dem_header(dem, options.footprint.value, options.vertical_exaggeration, source)
-        artifacts = export.write_dem_artifacts(
+        artifacts = demfiles.write_dem_artifacts(
             ctx.out_dir, dem, printed.mesh, options.formats, header=header, metadata=report.file_metadata(header)
         )
     with _stage(ctx, clock, "metrics"):
@@ -88,7 +88,7 @@ def dem_header(dem: Dem, footprint: str, exaggeration: float, source: dict[str, 
     """OBJ / 3MF header lines of a DEM print: units, the DEM's grid and frame, provenance."""
     lines = [
         "marsprint terrain model (units: millimetres)",
-        f"printed from a DEM: {dem.shape[1]}x{dem.shape[0]} cells of {dem.cell_m:g} m, frame {dem.frame}; "
+        f"printed from a DEM: {dem.shape[1]}x{dem.shape[0]} cells of {dem.cell_m:.4g} m, frame {dem.frame}; "
         f"footprint={footprint} vertical_exaggeration={exaggeration}",
         "vertex colours: observed = measured; inferred = filled in (approximation)",
     ]
@@ -102,4 +102,4 @@ def dem_header(dem: Dem, footprint: str, exaggeration: float, source: dict[str, 
 
 def _title(dem: Dem, footprint: str, source: dict[str, Any] | None) -> str:
     where = f"sol {source['sol']} · " if source is not None and "sol" in source else ""
-    return f"{where}DEM {dem.cell_m:g} m → footprint {footprint}"
+    return f"{where}DEM {dem.cell_m * 100:.3g} cm cells → footprint {footprint}"

@@ -18,7 +18,6 @@ import numpy as np
 import numpy.typing as npt
 
 from services.worker.pipeline.checks import check_shape
-from services.worker.pipeline.geometry.mesh import triangle_normals
 from services.worker.pipeline.types import FloatArray, Mesh
 from shared.errors import DegenerateGeometryError, InputError
 from shared.schemas import OutputFormat
@@ -34,7 +33,6 @@ __all__ = [
     "write_ply_mesh",
     "write_ply_points",
     "colorize_disparity",
-    "write_dem_artifacts",
     "write_dem_geotiff",
     "write_disparity_png",
     "write_job_artifacts",
@@ -144,50 +142,6 @@ def write_printable_files(
     return written
 
 
-#: Files a DEM print writes besides the printable formats and the preview.
-DEM_FILES = ("dem.tif", "uncertainty.ply", "uncertainty.obj")
-
-
-def write_dem_artifacts(
-    out_dir: Path,
-    dem: Any,
-    printed: Mesh,
-    formats: Sequence[OutputFormat],
-    *,
-    header: Sequence[str],
-    metadata: Mapping[str, str],
-) -> list[str]:
-    """Write a DEM print's files into ``out_dir``: ``dem.tif``, the printable formats, the σ meshes.
-
-    Parameters
-    ----------
-    out_dir : Path
-    dem : Dem
-        The DEM printed (``dem.tif``: height, sigma, sample count, measured flag).
-    printed : Mesh
-        Printable solid, millimetres, with per-vertex ``sigma`` (print mm).
-    formats : sequence of OutputFormat
-    header, metadata : OBJ comment lines and 3MF metadata (the σ summary is added to both).
-
-    Returns
-    -------
-    list of str
-        Names written: ``dem.tif``, ``printable.<ext>``, ``uncertainty.ply`` and ``uncertainty.obj``
-        (the solid coloured by its height σ, :func:`~services.worker.pipeline.demfiles.sigma_colors`).
-    """
-    from services.worker.pipeline import demfiles
-
-    demfiles.write_dem_geotiff(out_dir / "dem.tif", dem)
-    summary = demfiles.sigma_summary(printed)
-    meta = {**metadata, **summary}
-    lines = [*header, "sigma: " + ", ".join(f"{k}={v}" for k, v in summary.items())]
-    written = ["dem.tif", *write_printable_files(out_dir, printed, formats, header=lines, metadata=meta)]
-    ramp = demfiles.sigma_colors(printed.sigma)
-    write_ply_mesh(out_dir / "uncertainty.ply", printed, colors=ramp)
-    write_obj(out_dir / "uncertainty.obj", printed, header_lines=[*lines, demfiles.RAMP_LEGEND], colors=ramp)
-    return [*written, "uncertainty.ply", "uncertainty.obj"]
-
-
 def write_dem_geotiff(path: str | Path, dem: Any) -> None:
     """Write a DEM as a GeoTIFF (``dem.tif``); see :func:`~services.worker.pipeline.demfiles.write_dem_geotiff`."""
     from services.worker.pipeline import demfiles
@@ -253,19 +207,20 @@ def write_stl(path: str | Path, mesh: Mesh) -> None:
         ``faces`` (m, 3) int64 with m ≥ 1.
     """
     _require_faces(mesh)
-    tri = mesh.vertices[mesh.faces]  # (m, 3, 3)
-    normals = triangle_normals(tri)
+    normals = mesh.face_normals
     length = np.linalg.norm(normals, axis=1, keepdims=True)
     normals = np.divide(normals, length, out=np.zeros_like(normals), where=length > 0)
     record = np.dtype([("normal", "<f4", 3), ("tri", "<f4", (3, 3)), ("attr", "<u2")])
-    data = np.zeros(tri.shape[0], dtype=record)
+    data = np.empty(mesh.n_faces, dtype=record)
     data["normal"] = normals
-    data["tri"] = tri
+    # Cast once per vertex, then gather: the same float32 corners as casting (m, 3, 3) float64.
+    data["tri"] = mesh.vertices.astype(np.float32)[mesh.faces]
+    data["attr"] = 0
     header = b"marsprint binary STL".ljust(80, b" ")
     with open(path, "wb") as fh:
         fh.write(header)
-        fh.write(np.uint32(tri.shape[0]).tobytes())
-        fh.write(data.tobytes())
+        fh.write(np.uint32(mesh.n_faces).tobytes())
+        fh.write(data.data)  # the record array's own buffer, no bytes copy
 
 
 def write_obj(
@@ -479,8 +434,9 @@ def _text_table(parts: Sequence[str], columns: Sequence[tuple[np.ndarray, int]])
     blocks = [_literal(parts[0], n)]
     for (values, decimals), part in zip(columns, parts[1:], strict=True):
         blocks += [_number_ascii(np.asarray(values), decimals), _literal(part, n)]
-    table = np.concatenate(blocks, axis=0).T.ravel()  # (n · width,), 0 = padding
-    return bytes(table[table != 0].tobytes())
+    table = np.concatenate(blocks, axis=0)  # (width, n), 0 = padding
+    # Row-major bytes, padding dropped by bytes.translate (C, no boolean mask): ~⅓ faster.
+    return table.T.tobytes().translate(None, b"\x00")
 
 
 def _literal(text: str, n: int) -> np.ndarray:

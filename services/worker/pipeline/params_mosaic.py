@@ -42,10 +42,18 @@ class MosaicParams(BaseModel):
         description="DEM cell at print scale, mm: the solid route's 320 cells over 120 mm, finer than a "
         "0.4 mm nozzle can show.",
     )
-    min_cell_samples: float = Field(
-        3.0,
-        description="The DEM cell is grown (×1.25 steps) until the median occupied cell holds ≥ 3 samples: "
-        "a weighted median and a spread need three.",
+    min_cell_samples: int = Field(
+        3,
+        description="A cell with ≥ 3 samples checks itself (a weighted median and a spread need three); "
+        "fewer are checked against their neighbours, coarse levels need 3, and the DEM cell grows (×1.25) from "
+        "the print resolution until the median occupied cell holds 3.",
+    )
+    coarse_levels: int = Field(
+        4,
+        ge=0,
+        description="Cells too sparse to measure at the DEM's cell are measured on grids 2, 4, 8 and 16 times "
+        "coarser: a Navcam's far rows are metres apart on the ground, so the far field would otherwise be a "
+        "speckle of empty cells (sol-395 pairs at 3.6 cm: 45 % of the data's outline measured).",
     )
     max_cells: int = Field(
         1_000_000,
@@ -82,13 +90,20 @@ class MosaicParams(BaseModel):
     )
     fill_tension_cells: float = Field(
         8.0,
-        description="Tension length of the hole fill, cells: below it the fill bends like a thin plate, "
-        "beyond it relaxes flat (the completion's spline).",
+        description="Smoothing length λ of the hole fill, cells: what is carried d cells into a hole is "
+        "smoothed over sqrt(λ·d) (the completion's conservative fill), so seams between rims vanish.",
     )
     fill_sigma_growth: float = Field(
-        0.1,
-        description="An inferred cell's σ grows by 0.1 m per metre from the nearest measurement: Mars "
-        "regolith's relief decorrelates over metres (10 cm rocks at 1 m spacing).",
+        0.2,
+        description="An inferred cell's σ grows by 0.2 m per metre from the nearest measurement: the fill "
+        "carries no slope across a hole, and rocky ground slopes ~11° (1 in 5) over a metre (synthetic "
+        "rock fields: 0.1 left 23 % of filled cells outside 2σ).",
+    )
+    coarse_max_print_mm: float = Field(
+        6.0,
+        description="No coarse level wider than 6 mm at print scale: beyond that a cell averages away "
+        "rocks a print shows (a 30 cm rock is 3 mm on a 120 mm print of 12 m), and its σ is no longer "
+        "honest on rocky ground.",
     )
     overlap_min_samples: int = Field(
         2,

@@ -20,7 +20,7 @@ import numpy.typing as npt
 from PIL import Image, ImageDraw
 
 from services.worker.pipeline.export import INFERRED_RGB, OBSERVED_RGB
-from services.worker.pipeline.geometry.mesh import terrain_inferred_fraction, triangle_normals
+from services.worker.pipeline.geometry.mesh import terrain_inferred_fraction
 from services.worker.pipeline.geometry.raster import rasterize_top
 from services.worker.pipeline.types import BoolArray, FloatArray, IntArray, Mesh
 from shared.errors import DegenerateGeometryError, InputError
@@ -82,7 +82,10 @@ def render_preview(
     if mesh.n_faces == 0:
         raise DegenerateGeometryError("cannot render a mesh without faces", vertices=mesh.n_vertices)
     image, px_per_mm = _render(mesh, width, height)
-    canvas = Image.fromarray(np.rint(np.clip(image, 0.0, 1.0) * 255.0).astype(np.uint8), mode="RGB")
+    # In place: the same float32 operations as rint(clip(image) · 255), without three copies.
+    np.clip(image, 0.0, 1.0, out=image)
+    image *= 255.0
+    canvas = Image.fromarray(np.rint(image, out=image).astype(np.uint8), mode="RGB")
     draw = ImageDraw.Draw(canvas)
     # Type sizes as the earlier matplotlib layout: points at 100 dpi.
     font_px = max(8.0, height / 64) * _PX_PER_PT
@@ -142,9 +145,8 @@ def _render(mesh: Mesh, width: int, height: int) -> tuple[FloatArray, float]:
     screen = np.column_stack(
         [(sx - (sx.min() + sx.max()) / 2) * px + cx, -(sy - (sy.min() + sy.max()) / 2) * px + cy, -depth]
     )
-    tri = verts[mesh.faces]
-    face_n = triangle_normals(tri)
-    face_n /= np.maximum(np.linalg.norm(face_n, axis=1, keepdims=True), 1e-300)
+    face_n = mesh.face_normals
+    face_n = face_n / np.maximum(np.linalg.norm(face_n, axis=1, keepdims=True), 1e-300)
     # Back faces of a closed solid are never visible; culling them also skips the base's long
     # fan triangles, whose screen bounding boxes would dominate the rasteriser's work.
     front = np.flatnonzero(face_n @ forward < 0)
@@ -156,14 +158,16 @@ def _render(mesh: Mesh, width: int, height: int) -> tuple[FloatArray, float]:
     # Gouraud shading: light and tint per vertex on the terrain (its 0.4 mm grid is a few
     # pixels per cell, indistinguishable from per-pixel normals), flat per face elsewhere.
     vert_rgb = _tint(mesh.observed) * _lambert(vert_n)[:, None]  # (n, 3)
-    face_rgb = (np.array(_STRUCTURE_RGB, dtype=np.float32) / 255.0) * _lambert(face_n)[:, None]  # (m, 3)
     pix_face = front[front_at[covered]]
-    bary = np.clip(weights[covered], 0.0, 1.0).astype(np.float32)
-    bary /= bary.sum(axis=1, keepdims=True)
-    shaded = face_rgb[pix_face]
     on_terrain = terrain[pix_face]
+    # Flat shading only where a pixel shows a wall or the base (a few % of the faces).
+    structure = pix_face[~on_terrain]
+    shaded = np.empty((pix_face.size, 3), dtype=np.float32)
+    shaded[~on_terrain] = (np.array(_STRUCTURE_RGB, dtype=np.float32) / 255.0) * _lambert(face_n[structure])[:, None]
+    bary = np.clip(weights[covered][on_terrain], 0.0, 1.0).astype(np.float32)
+    bary /= bary.sum(axis=1, keepdims=True)
     corner = mesh.faces[pix_face[on_terrain]]  # (p, 3)
-    shaded[on_terrain] = np.einsum("pk,pkc->pc", bary[on_terrain], vert_rgb[corner])
+    shaded[on_terrain] = np.einsum("pk,pkc->pc", bary, vert_rgb[corner])
 
     # Background: a dark slate gradient that keeps the ochre the brightest thing in frame.
     rows = np.linspace(0.0, 1.0, h, dtype=np.float32)[:, None, None]
@@ -171,7 +175,8 @@ def _render(mesh: Mesh, width: int, height: int) -> tuple[FloatArray, float]:
     bottom_rgb = np.array([0.23, 0.25, 0.29], dtype=np.float32)
     image = np.broadcast_to(top_rgb + (bottom_rgb - top_rgb) * rows, (h, w, 3)).copy()
     image.reshape(-1, 3)[np.flatnonzero(covered)] = np.clip(shaded, 0.0, 1.0)
-    image = image.reshape(height, ss, width, ss, 3).mean(axis=(1, 3))
+    if ss > 1:
+        image = image.reshape(height, ss, width, ss, 3).mean(axis=(1, 3))
     return image, float(px / ss)
 
 

@@ -12,6 +12,12 @@ the CLI's default path).
   horizontal distance.  Walls and base are planar and axis-aligned: a point whose projection
   onto a wall falls inside it is at its plane distance; otherwise the wall's nearest point is on
   its boundary, which lies on the top's border, the base or a corner edge, all measured anyway.
+* A masked height-grid solid (walls along any outline,
+  :func:`~services.worker.pipeline.geometry.heightfield.masked_grid`): the nearest top vertex
+  bounds the distance, the kept cells are searched in rings as above, and only the points the
+  base under the footprint is at |z|, and each point meets only the walls whose outline edge
+  is within its bound (+ half a cell) horizontally, measured exactly; a wall's bottom edge is
+  the base's outline, so that covers the base outside the footprint.
 * Any other mesh: every triangle is cut (longest-edge bisection) into pieces whose centroid lies
   within ``r`` of all their points, and a k-d tree holds the pieces' centroids.  A piece whose
   centroid is at distance ≥ ``D`` from a point is at distance ≥ ``D − r`` from it; with ``d`` the
@@ -26,7 +32,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from services.worker.pipeline.checks import check_shape
-from services.worker.pipeline.geometry.heightfield import HeightGrid, heightfield_grid
+from services.worker.pipeline.geometry.heightfield import HeightGrid, MaskedGrid, heightfield_grid, masked_grid
 from services.worker.pipeline.types import FloatArray, IntArray
 
 __all__ = ["point_mesh_distance", "point_triangle_distance"]
@@ -56,10 +62,18 @@ def point_mesh_distance(points: FloatArray, vertices: FloatArray, faces: IntArra
     points = np.asarray(points, dtype=np.float64)
     if points.shape[0] == 0:
         return np.zeros(0)
-    grid = heightfield_grid(np.asarray(vertices, dtype=np.float64), np.asarray(faces))
+    vertices, faces = np.asarray(vertices, dtype=np.float64), np.asarray(faces)
+    grid = heightfield_grid(vertices, faces)
     if grid is not None:
         return _height_grid_distance(points, grid)
-    tri = np.asarray(vertices, dtype=np.float64)[faces]  # (m, 3, 3)
+    masked = masked_grid(vertices, faces)
+    if masked is not None:
+        return _masked_grid_distance(points, masked, vertices, faces)
+    return _pieces_distance(points, vertices[faces])
+
+
+def _pieces_distance(points: FloatArray, tri: FloatArray) -> FloatArray:
+    """Exact distance from points to a triangle soup (m, 3, 3), by bisected pieces in a k-d tree."""
     pieces, parent = _bisect_to_radius(tri)
     centroid = pieces.mean(axis=1)
     radius = float(np.linalg.norm(pieces - centroid[:, None, :], axis=2).max())
@@ -110,10 +124,14 @@ def _height_grid_distance(points: FloatArray, grid: HeightGrid) -> FloatArray:
     ci = np.clip(np.floor(py / cell), 0, ny - 2).astype(np.int64)
     cj = np.clip(np.floor(px / cell), 0, nx - 2).astype(np.int64)
     best = np.minimum(best, _cell_distance(points, ci, cj, h, cell))
+    # Every cell of ring r is at least (r − 1) cells plus the point's distance to its own
+    # cell's border away horizontally (0 for a point outside the grid): a point nearer to its
+    # surface than that skips the ring (most do, already at ring 1).
+    fx, fy = px - cj * cell, py - ci * cell
+    margin = np.maximum(np.minimum(np.minimum(fx, cell - fx), np.minimum(fy, cell - fy)), 0.0)
     todo = np.arange(points.shape[0])
     for ring in range(1, max(ny, nx)):
-        # Every cell of this ring is at least (ring − 1) cells away horizontally.
-        todo = todo[best[todo] > (ring - 1) * cell]
+        todo = todo[best[todo] > (ring - 1) * cell + margin[todo]]
         if not todo.size:
             break
         for di in range(-ring, ring + 1):
@@ -128,6 +146,65 @@ def _height_grid_distance(points: FloatArray, grid: HeightGrid) -> FloatArray:
                 if near.any():
                     sel = todo[near]
                     best[sel] = np.minimum(best[sel], _cell_distance(points[sel], i[near], j[near], h, cell))
+    return best
+
+
+def _masked_grid_distance(points: FloatArray, grid: MaskedGrid, vertices: FloatArray, faces: IntArray) -> FloatArray:
+    """Exact distance from points to a masked height-grid solid (top over kept cells, walls, base)."""
+    layout, cell, h, kept = grid.layout, grid.cell, grid.heights, grid.cells
+    n_top = layout.top_nodes.size
+    # Any vertex is on the mesh: the nearest top vertex bounds the distance (and the ring search).
+    best, _ = cKDTree(vertices[:n_top]).query(points)
+    best = np.asarray(best, dtype=np.float64)
+    ny, nx = h.shape
+    ci = np.clip(np.floor(points[:, 1] / cell), 0, ny - 2).astype(np.int64)
+    cj = np.clip(np.floor(points[:, 0] / cell), 0, nx - 2).astype(np.int64)
+    todo = np.arange(points.shape[0])
+    for ring in range(0, max(ny, nx)):
+        # Every cell of this ring is at least (ring − 1) cells away horizontally.
+        todo = todo[best[todo] > max(ring - 1, 0) * cell]
+        if not todo.size:
+            break
+        for di in range(-ring, ring + 1):
+            for dj in range(-ring, ring + 1):
+                if max(abs(di), abs(dj)) != ring:
+                    continue
+                i, j = ci[todo] + di, cj[todo] + dj
+                p = points[todo]
+                inside = (i >= 0) & (i <= ny - 2) & (j >= 0) & (j <= nx - 2)
+                inside[inside] = kept[i[inside], j[inside]]
+                gap_x = np.maximum(np.maximum(j * cell - p[:, 0], p[:, 0] - (j + 1) * cell), 0.0)
+                gap_y = np.maximum(np.maximum(i * cell - p[:, 1], p[:, 1] - (i + 1) * cell), 0.0)
+                near = inside & (np.hypot(gap_x, gap_y) < best[todo])
+                if near.any():
+                    sel = todo[near]
+                    best[sel] = np.minimum(best[sel], _cell_distance(points[sel], i[near], j[near], h, cell))
+    # The base, over the kept cells, at |z| below a point inside the footprint; its outline (the
+    # walls' bottom edges) is measured with the walls.
+    px, py = points[:, 0], points[:, 1]
+    over = (px >= 0) & (py >= 0) & (px <= (nx - 1) * cell) & (py <= (ny - 1) * cell)
+    over[over] = kept[ci[over], cj[over]]
+    best = np.where(over, np.minimum(best, np.abs(points[:, 2])), best)
+    # Walls (their bottom edges bound the base outside the footprint): a wall stands on one outline
+    # edge, every point of which is within half a cell of the edge's midpoint, so only walls whose
+    # midpoint is within bound + half a cell horizontally are measured, exactly, per point.
+    n_edges = layout.bottom_nodes.size
+    start = layout.n_top_faces
+    first, second = faces[start : start + n_edges], faces[start + n_edges : start + 2 * n_edges]
+    mid = (vertices[first[:, 0], :2] + vertices[first[:, 2], :2]) / 2  # (a, a_low, b): a and b on top
+    # First the points with any outline node within bound + half a cell (most points have none).
+    node, _ = cKDTree(vertices[first[:, 0], :2]).query(points[:, :2])
+    close = np.flatnonzero(np.asarray(node) - cell / 2 < best)
+    lists = cKDTree(mid).query_ball_point(points[close, :2], r=best[close] + cell / 2)
+    counts = np.fromiter((len(x) for x in lists), dtype=np.int64, count=len(lists))
+    if counts.sum():
+        owner = np.repeat(close, counts)
+        edge = np.fromiter((e for x in lists for e in x), dtype=np.int64, count=int(counts.sum()))
+        p = points[owner]
+        d = np.minimum(
+            point_triangle_distance(p, vertices[first[edge]]), point_triangle_distance(p, vertices[second[edge]])
+        )
+        np.minimum.at(best, owner, d)
     return best
 
 
@@ -190,36 +267,41 @@ def point_triangle_distance(p: FloatArray, tri: FloatArray) -> FloatArray:
     ab, ac, ap = b - a, c - a, p - a
     d1 = np.einsum("ij,ij->i", ab, ap)
     d2 = np.einsum("ij,ij->i", ac, ap)
-    bp = p - b
-    d3 = np.einsum("ij,ij->i", ab, bp)
-    d4 = np.einsum("ij,ij->i", ac, bp)
-    cp = p - c
-    d5 = np.einsum("ij,ij->i", ab, cp)
-    d6 = np.einsum("ij,ij->i", ac, cp)
+    # Ericson's d3..d6 (ab·bp, ac·bp, ab·cp, ac·cp) from d1, d2 and the triangle's own products:
+    # bp = ap − ab and cp = ap − ac, so no per-point corner differences are formed.
+    ab_ab = np.einsum("ij,ij->i", ab, ab)
+    ab_ac = np.einsum("ij,ij->i", ab, ac)
+    ac_ac = np.einsum("ij,ij->i", ac, ac)
+    d3, d4 = d1 - ab_ab, d2 - ab_ac
+    d5, d6 = d1 - ab_ac, d2 - ac_ac
     va = d3 * d6 - d5 * d4
     vb = d5 * d2 - d1 * d6
     vc = d1 * d4 - d3 * d2
     with np.errstate(divide="ignore", invalid="ignore"):
-        # Interior first, then Ericson's region tests in reverse order, so the first that holds wins.
+        # The closest point is a + v·ab + w·ac: interior first, then Ericson's region tests in
+        # reverse order, so the first that holds wins (scalar (v, w) per region, one point at the end).
         denom = va + vb + vc
         v = vb / denom
         w = vc / denom
-        closest = a + ab * v[:, None] + ac * w[:, None]
-        bc_region = (va <= 0) & (d4 - d3 >= 0) & (d5 - d6 >= 0)
+        region = (va <= 0) & (d4 - d3 >= 0) & (d5 - d6 >= 0)  # edge bc
         t = (d4 - d3) / ((d4 - d3) + (d5 - d6))
-        closest = np.where(bc_region[:, None], b + (c - b) * t[:, None], closest)
-        ac_region = (vb <= 0) & (d2 >= 0) & (d6 <= 0)
+        v, w = np.where(region, 1.0 - t, v), np.where(region, t, w)
+        region = (vb <= 0) & (d2 >= 0) & (d6 <= 0)  # edge ac
         t = d2 / (d2 - d6)
-        closest = np.where(ac_region[:, None], a + ac * t[:, None], closest)
-        closest = np.where(((d6 >= 0) & (d5 <= d6))[:, None], c, closest)
-        ab_region = (vc <= 0) & (d1 >= 0) & (d3 <= 0)
+        v, w = np.where(region, 0.0, v), np.where(region, t, w)
+        region = (d6 >= 0) & (d5 <= d6)  # corner c
+        v, w = np.where(region, 0.0, v), np.where(region, 1.0, w)
+        region = (vc <= 0) & (d1 >= 0) & (d3 <= 0)  # edge ab
         t = d1 / (d1 - d3)
-        closest = np.where(ab_region[:, None], a + ab * t[:, None], closest)
-    closest = np.where(((d3 >= 0) & (d4 <= d3))[:, None], b, closest)
-    closest = np.where(((d1 <= 0) & (d2 <= 0))[:, None], a, closest)
+        v, w = np.where(region, t, v), np.where(region, 0.0, w)
+    region = (d3 >= 0) & (d4 <= d3)  # corner b
+    v, w = np.where(region, 1.0, v), np.where(region, 0.0, w)
+    region = (d1 <= 0) & (d2 <= 0)  # corner a
+    v, w = np.where(region, 0.0, v), np.where(region, 0.0, w)
+    closest = a + ab * v[:, None] + ac * w[:, None]
     # Degenerate (zero-area) triangles: their edges are segments, so the nearest edge point.
     normal = np.cross(ab, ac)
-    scale = np.maximum(np.einsum("ij,ij->i", ab, ab), np.einsum("ij,ij->i", ac, ac))
+    scale = np.maximum(ab_ab, ac_ac)
     degenerate = (np.einsum("ij,ij->i", normal, normal) <= 1e-24 * scale * scale) | ~np.isfinite(closest).all(axis=1)
     if degenerate.any():
         closest[degenerate] = _nearest_on_edges(p[degenerate], tri[degenerate])
