@@ -107,11 +107,9 @@ def plan_job(
 ) -> dict[str, Any]:
     """Start a multi-pair job: claim it, record its pairs, send the chord, hand the job over."""
     job_id = str(task.job_id)
-    if dispatch is None:
-        record, attempt = jobs.start(job_id, worker), None
-    else:
-        record = reaper.claim(jobs, job_id, worker=worker, dispatch=dispatch, lease_s=settings.job_lease_s).record
-        attempt = None if record is None else record.attempts
+    record, attempt = reaper.claim_or_start(
+        jobs, job_id, worker=worker, dispatch=dispatch, lease_s=settings.job_lease_s
+    )
     if record is None:
         return {"job_id": job_id, "status": "skipped"}
     pairs = pair_store(jobs)

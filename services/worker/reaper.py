@@ -181,6 +181,21 @@ def claim(jobs: JobStore, job_id: str, *, worker: str, dispatch: int, lease_s: f
     return result
 
 
+def claim_or_start(
+    jobs: JobStore, job_id: str, *, worker: str, dispatch: int | None, lease_s: float
+) -> tuple[JobRecord | None, int | None]:
+    """Take a delivered job: under a lease when the message is numbered, else without one.
+
+    Returns the job record (None: the message is to be skipped, the job being final, unknown
+    or held by a live worker) and the attempt that fences this worker's writes (None without a
+    lease: direct calls in tests).
+    """
+    if dispatch is None:
+        return jobs.start(job_id, worker), None
+    record = claim(jobs, job_id, worker=worker, dispatch=dispatch, lease_s=lease_s).record
+    return record, None if record is None else record.attempts
+
+
 def orphaned() -> bool:
     """Return True in a pool child whose main process died (nobody renews its lease or acks its message)."""
     return os.getpid() != MAIN_PID and os.getppid() != MAIN_PID

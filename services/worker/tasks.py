@@ -134,11 +134,9 @@ def run_job(
         return pair_tasks.plan_job(
             task, worker=worker, dispatch=dispatch, settings=settings, jobs=jobs, store=store, celery=app
         )
-    if dispatch is None:
-        record, attempt = jobs.start(job_id, worker), None
-    else:
-        record = reaper.claim(jobs, job_id, worker=worker, dispatch=dispatch, lease_s=settings.job_lease_s).record
-        attempt = None if record is None else record.attempts
+    record, attempt = reaper.claim_or_start(
+        jobs, job_id, worker=worker, dispatch=dispatch, lease_s=settings.job_lease_s
+    )
     if record is None:
         logger.info("job %s is final, unknown or held by a live worker; message skipped", job_id)
         return {"job_id": job_id, "status": "skipped"}

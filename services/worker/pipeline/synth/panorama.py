@@ -29,6 +29,7 @@ from services.worker.pipeline.synth.terrain import (
     Region,
     Terrain,
     _sample_facets,
+    crater_ejecta,
     ground_height,
     sample_terrain,
 )
@@ -160,14 +161,7 @@ def _disc_rocks(
     eb, nb_ = _polar(rng, disc, rb)
     db = rng.uniform(0.3, 0.6, nb)
 
-    big = terrain.craters[terrain.craters[:, 2] > 1.0]
-    per = np.floor(6.0 * big[:, 2]).astype(np.int64)
-    owner = np.repeat(np.arange(big.shape[0]), per)
-    ring = rng.uniform(1.0, 2.0, owner.size) * big[owner, 2]
-    theta = rng.uniform(0, 2 * np.pi, owner.size)
-    ee = big[owner, 0] + ring * np.cos(theta)
-    ne = big[owner, 1] + ring * np.sin(theta)
-    de = rng.uniform(0.06, 0.3, owner.size)
+    ee, ne, de = crater_ejecta(rng, terrain.craters)
 
     x, y = np.concatenate([e, eb, ee]), np.concatenate([nn, nb_, ne])
     diam = np.concatenate([diam, db, de])

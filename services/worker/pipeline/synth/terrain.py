@@ -204,14 +204,7 @@ def _sample_rocks(
     xb = rng.uniform(0.5 * region.a_min, 0.5 * region.a_max, nb) * (yb + region.y_offset)
     db = rng.uniform(0.3, 0.6, nb)
 
-    big = terrain.craters[terrain.craters[:, 2] > 1.0]
-    per = np.floor(6.0 * big[:, 2]).astype(np.int64)
-    owner = np.repeat(np.arange(big.shape[0]), per)
-    ring = rng.uniform(1.0, 2.0, owner.size) * big[owner, 2]
-    theta = rng.uniform(0, 2 * np.pi, owner.size)
-    xe = big[owner, 0] + ring * np.cos(theta)
-    ye = big[owner, 1] + ring * np.sin(theta)
-    de = rng.uniform(0.06, 0.3, owner.size)
+    xe, ye, de = crater_ejecta(rng, terrain.craters)
 
     x, y, diam = np.concatenate([x, xb, xe]), np.concatenate([y, yb, ye]), np.concatenate([diam, db, de])
     k = x.size
@@ -231,6 +224,33 @@ def _sample_rocks(
     cols = [x, y, a, b, angle, height, base, tone, harm[:, 0], harm[:, 1], harm[:, 2]]
     cols += [phase[:, 0], phase[:, 1], phase[:, 2]]
     return np.stack(cols, axis=1)[keep], facets[keep]
+
+
+def crater_ejecta(rng: np.random.Generator, craters: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """Scatter ejecta blocks in a ring of 1-2 radii around every crater wider than 1 m.
+
+    Parameters
+    ----------
+    rng : numpy Generator
+        Drawn from in a fixed order, so a scene stays the same for its seed.
+    craters : (K, >= 3) float64
+        Crater centres x, y and radius, metres.
+
+    Returns
+    -------
+    x, y, diameter : (M,) float64
+        Block centres and diameters, metres (about six blocks per metre of crater radius).
+    """
+    big = craters[craters[:, 2] > 1.0]
+    per = np.floor(6.0 * big[:, 2]).astype(np.int64)
+    owner = np.repeat(np.arange(big.shape[0]), per)
+    ring = rng.uniform(1.0, 2.0, owner.size) * big[owner, 2]
+    theta = rng.uniform(0, 2 * np.pi, owner.size)
+    return (
+        big[owner, 0] + ring * np.cos(theta),
+        big[owner, 1] + ring * np.sin(theta),
+        rng.uniform(0.06, 0.3, owner.size),
+    )
 
 
 def _sample_facets(rng: np.random.Generator, k: int) -> FloatArray:
