@@ -4,11 +4,11 @@ Run with ``make bench-ablation`` (``python -m benchmarks.ablation [--jobs N] [--
 
 1. **The study's protocol** (``ablation_cases.study_cases``: 4 terrains × 3 masks, its camera at
    640×480, its 5 000-sample metric at τ = 1 %): every method's mean Chamfer / coverage /
-   novelty / components beside the study's table, and whether its own three methods (alpha,
-   Poisson, diffusion) land within 10 % of it — the check that the protocol is the study's
-   before it judges anything.  Meshes are scored against 30 000 points sampled on the true
-   surface; components are counted through shared edges (the study's count).  These are the
-   figures the README quotes.
+   novelty / components / largest-component share (LCC) beside the study's table, and whether
+   its own three methods (alpha, Poisson, diffusion) land within 10 % of it on all five — the
+   check that the protocol is the study's before it judges anything.  Meshes are scored
+   against 30 000 points sampled on the true surface; components are counted through shared
+   edges (the study's count).  These are the figures the README quotes.
 2. **The family** (``ablation_cases.family_cases``: 6 terrain kinds × 4 mask kinds × seeds):
    mean, median and worst per method and metric, and the issue's bounds on ``default``
    (= terrain): mean Chamfer ≤ 0.009, coverage ≥ 0.92, novelty ≤ 0.04, one component on every
@@ -155,7 +155,7 @@ def reproduction_check(summary: dict[str, dict[str, float]]) -> dict[str, dict[s
         if method not in summary:
             continue
         out[method] = {}
-        for key, target in zip(KEYS[:4], STUDY[method][:4], strict=True):
+        for key, target in zip(KEYS, STUDY[method], strict=True):
             ours = summary[method][key]
             ok = ours < ZERO_TOLERANCE if target == 0 else abs(ours - target) <= REPRODUCTION_TOLERANCE * target
             out[method][key] = {"ours": ours, "study": target, "within": bool(ok)}

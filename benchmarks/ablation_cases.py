@@ -16,16 +16,19 @@ Protocol (the study's, paper-notes "Synthetic ground-truth ablation"):
 * **The study's 12 cases** (:func:`study_cases`): its four height fields — a sinusoidal ridge,
   a crater (depression with a rim), ripples, a smooth step — and its three masks — a centred
   hole, a diagonal shadow, the right third of the columns missing.  The study does not publish
-  their amplitudes and sizes; ours (``STUDY_TERRAINS``) are the combination, among 112 variants
-  (per terrain the previous choice and 27 drawn by :func:`draw_terrain` with seeds
-  ``[999, terrain, i]``, scored on this camera,
-  these masks and this reference), under which all three of the study's own methods — alpha,
-  Poisson and diffusion — land nearest its table on Chamfer, coverage, novelty and components
-  (every metric within 7 %; components counted through shared edges, the study's count — see
-  :func:`~services.worker.pipeline.metrics.completion.topology_metrics`).  So the protocol is
-  checked against the study before it judges anything.  Two per-case figures it was not
-  chosen on agree as well: diffusion on the ridge and on the step under the band scores 0.023
-  and 0.013 (the study's protocol: 0.021 and 0.012).
+  their amplitudes and sizes; ours (``STUDY_TERRAINS``) are the combination, among 27–45
+  variants per terrain drawn by :func:`draw_terrain` with seeds ``[999, terrain, i]`` (and the
+  previous choice), scored on this camera, these masks and this reference, under which all three
+  of the study's own methods — alpha, Poisson and diffusion — land nearest its table on all five
+  of its metrics, Chamfer, coverage, novelty, components and the largest component's share of
+  the faces (LCC): the smallest worst relative error, every metric within 9 % (components
+  counted through shared edges, the study's count — see
+  :func:`~services.worker.pipeline.metrics.completion.topology_metrics`).
+  ``benchmarks/ablation_select.py`` scores the variants and ranks the combinations.  So the
+  protocol is checked against the study before it judges anything.  Alpha's LCC is what most
+  constrains the choice: a sharp, narrow scarp between flat plateaus leaves alpha a few large
+  pieces (LCC 0.1–0.4 per case), a broad, low step fragments it as the study's terrains did
+  (≈ 0.01–0.05).
 * **The family** (:func:`family_cases`): terrains of six kinds (ridge, crater, ripples, step,
   slope, rocks — amplitudes, wavelengths, positions, orientations and a regional tilt drawn per
   seed) × masks of four kinds (a hole anywhere, a shadow band at any angle, an edge band of
@@ -105,12 +108,15 @@ def _spec(kind: str, **values: float) -> Spec:
 
 #: The study's four height fields (see the module docstring for how the values were chosen).
 STUDY_TERRAINS: dict[str, Spec] = {
-    "ridge": _spec("ridge", amp=0.27815, wavelength=1.49544, phase=1.97447, theta=2.00854, tx=-0.11553, ty=-0.03056),
-    "crater": _spec("crater", depth=0.21632, radius=0.28891, rim=0.03339, x0=0.02676, y0=-0.45725, tx=-0.08946,
-                    ty=0.10349),
+    # Full precision (the drawn values): alpha's fragments (CC, LCC) move with a parameter's fifth decimal.
+    "ridge": _spec("ridge", amp=0.2781519631310855, wavelength=1.495439524756196, phase=1.9744732011104627,
+                   theta=2.0085372913848123, tx=-0.11553073517841904, ty=-0.03056095139815669),
+    "crater": _spec("crater", depth=0.1759447889610629, radius=0.5247516150343827, rim=0.022664640803516826,
+                    x0=0.3946495614160441, y0=-0.12410143613653035, tx=0.06754406964877552, ty=-0.04243369442888517),
     "ripples": _spec("ripples", amp=0.02393, wavelength=0.51935, theta=1.45019, amp2=0.0005, theta2=0.96342,
                      tx=-0.14602, ty=-0.11114),
-    "step": _spec("step", height=0.18329, width=0.02164, offset=0.15915, theta=2.66042, tx=0.08435, ty=-0.01857),
+    "step": _spec("step", height=0.07331481731944062, width=0.13763940552345047, offset=0.4066419516741189,
+                  theta=1.9043263068461818, tx=-0.04438978659910016, ty=0.018877587263812723),
 }
 #: The study's three masks: a centred disc of radius 0.3 H, a diagonal band 0.3 H wide, the
 #: right third of the columns.

@@ -115,15 +115,11 @@ def _ablation_family(data: dict[str, Any]) -> list[str]:
         off = [f"{m} {k} {v['ours']:.4g} vs {v['study']:.4g}" for m, r in repro.items() for k, v in r.items()
                if not v["within"]]
         out += [
-            "The study's own methods on these cases, within 10 % of its table on Chamfer, coverage, novelty and "
-            "components: " + ("**yes**." if not off else "**no** — off: " + "; ".join(off) + "."),
+            "The study's own methods on these cases, within 10 % of its table on "
+            + ("Chamfer, coverage, novelty, CC and LCC" if all("lcc" in r for r in repro.values())
+               else "Chamfer, coverage, novelty and components")
+            + ": " + ("**yes**." if not off else "**no** — off: " + "; ".join(off) + "."),
         ]
-        alpha = data.get("summary", {}).get("alpha")
-        if alpha is not None:
-            out[-1] += (
-                f" Alpha's LCC is not reproduced ({alpha['lcc']:.3f} against the study's 0.013): the step's flat "
-                "plateaus give it few, larger pieces."
-            )
         out += [""]
     family = data.get("family")
     if not family:
