@@ -93,10 +93,7 @@ def dem_header(dem: Dem, footprint: str, exaggeration: float, source: dict[str, 
         "vertex colours: observed = measured; inferred = filled in (approximation)",
     ]
     if source is not None:
-        ids = ", ".join(f"{k}={v}" for k, v in source.items() if isinstance(v, (str, int, float)))
-        lines.append(f"source: {ids}")
-        if source.get("mission"):
-            lines.append(report.NASA_CREDIT)
+        lines += report.source_lines(source, credit=bool(source.get("mission")))
     return lines
 
 

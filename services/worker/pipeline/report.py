@@ -345,9 +345,14 @@ def provenance_lines(source: dict[str, Any] | None, options: JobOptions) -> list
         "vertex colours: observed = measured by stereo; inferred = filled in (approximation)",
     ]
     if source is not None:
-        ids = ", ".join(f"{k}={v}" for k, v in source.items() if isinstance(v, (str, int, float)))
-        lines += [f"source: {ids}", NASA_CREDIT]
+        lines += source_lines(source, credit=True)
     return lines
+
+
+def source_lines(source: dict[str, Any], *, credit: bool) -> list[str]:
+    """Return the provenance line of a file header (scalar source fields), then NASA's credit if ``credit``."""
+    ids = ", ".join(f"{k}={v}" for k, v in source.items() if isinstance(v, (str, int, float)))
+    return [f"source: {ids}", NASA_CREDIT] if credit else [f"source: {ids}"]
 
 
 def file_metadata(header: list[str]) -> dict[str, str]:
