@@ -273,15 +273,15 @@ def test_docker_compose_up(compose_stack, tmp_path):
         assert len(done) == 1, done
 
     # A worker paused (docker pause) past its lease mid-job: the other worker takes the job over,
-    # and the paused one, resumed, finds its attempt superseded and publishes nothing.  Worker B is
-    # paused while the job is queued, so A is the one that starts it.
-    worker_a, worker_b = _worker_containers(stack)
-    client.docker(stack.env, "pause", worker_b)
-    try:
-        job = submit(base, width=640, height=480, seed=13)
-        wait_until(base, job["id"], lambda j: j["status"] == "running" and j["stage"] is not None, 120)
-    finally:
-        client.docker(stack.env, "unpause", worker_b)
+    # and the paused one, resumed, finds its attempt superseded and publishes nothing.  The one to
+    # pause is the one that started the job (read from its log): pausing the other first would not
+    # steer the job, since a paused worker's pending BRPOP can still take the message off Redis.
+    job = submit(base, width=640, height=480, seed=13)
+    wait_until(base, job["id"], lambda j: j["status"] == "running" and j["stage"] is not None, 120)
+    started = f"job {job['id']}: attempt 1"
+    runners = [c for c in _worker_containers(stack) if started in _container_log(stack, c)]
+    assert len(runners) == 1, runners
+    (worker_a,) = runners
     client.docker(stack.env, "pause", worker_a)
     t = time.monotonic()
     try:
