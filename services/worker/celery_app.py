@@ -19,7 +19,7 @@ from typing import Any
 
 from celery import Celery, signals
 
-from services.worker.reaper import INSTANCE, LeaseKeeper
+from services.worker.reaper import LeaseKeeper
 from shared.config import CPU_QUEUE, celery_config, get_settings
 from shared.jobs import TASK_NAME, JobStore
 from shared.storage import LocalArtifactStore, store_from_settings
@@ -138,6 +138,10 @@ def _resend_pair(state: Any, queue: str) -> None:
 @signals.worker_ready.connect  # type: ignore[untyped-decorator]
 def _start_heartbeat(sender: Any = None, **_: Any) -> None:
     global _heartbeat
+    # The lease identity is the task module's (it claims under it); imported here, as the task
+    # module imports this one for ``app``.
+    from services.worker.tasks import INSTANCE
+
     queues = sorted(sender.app.amqp.queues.consume_from) if sender is not None else [CPU_QUEUE]
     name = getattr(sender, "hostname", None) or f"celery@{socket.gethostname()}"
     info = {

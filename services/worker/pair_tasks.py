@@ -33,7 +33,7 @@ import redis
 from celery import Task
 from celery.exceptions import Ignore
 
-from services.worker import reaper
+from services.worker import tasks
 from services.worker.failures import job_failure
 from shared.config import Settings, get_settings
 from shared.errors import AllPairsFailedError, CancelledError, InputError, InternalError, TooManyPairsError
@@ -107,9 +107,7 @@ def plan_job(
 ) -> dict[str, Any]:
     """Start a multi-pair job: claim it, record its pairs, send the chord, hand the job over."""
     job_id = str(task.job_id)
-    record, attempt = reaper.claim_or_start(
-        jobs, job_id, worker=worker, dispatch=dispatch, lease_s=settings.job_lease_s
-    )
+    record, attempt = tasks.claim_or_start(jobs, job_id, worker=worker, dispatch=dispatch, lease_s=settings.job_lease_s)
     if record is None:
         return {"job_id": job_id, "status": "skipped"}
     pairs = pair_store(jobs)
@@ -134,7 +132,7 @@ def plan_job(
     count = pairs.count(job_id)
     jobs.annotate(job_id, attempt=record.attempts, pair_count=count)
     if attempt is not None:
-        reaper.check(jobs, job_id, attempt)  # a superseded planner sends nothing
+        tasks.check(jobs, job_id, attempt)  # a superseded planner sends nothing
     send_chord(celery, job_id, [s.payload for s in pairs.states(job_id, count)], queue=record.queue)
     pairs.mark_sent(job_id)
     jobs.progress(job_id, "pairs", 0.0)
@@ -169,7 +167,7 @@ def send_chord(celery: Celery, job_id: str, payloads: list[PairTaskPayload], *, 
 def _hand_over(jobs: JobStore, pairs: PairStore, job_id: str) -> None:
     # From here the pairs' own leases guard the work; a job lease would lapse while they run.
     leases = f"{jobs.prefix}:leases"
-    pairs.release_job(job_id, reaper.INSTANCE, f"{jobs.prefix}:job:{job_id}", leases)
+    pairs.release_job(job_id, tasks.INSTANCE, f"{jobs.prefix}:job:{job_id}", leases)
 
 
 class _PairHooks:
@@ -188,7 +186,7 @@ class _PairHooks:
             logger.warning("job %s pair %d: progress not recorded: %s", self.job_id, self.index, exc)
 
     def check(self) -> None:
-        if reaper.orphaned():
+        if tasks.orphaned():
             raise AttemptSuperseded(self.job_id, self.attempt)
         try:
             lost = self.pairs.superseded(self.job_id, self.index, self.attempt)
@@ -228,7 +226,7 @@ def run_pair(
     job_id, index = str(task.job_id), task.index
     pairs = pair_store(jobs)
     outcome, attempt = pairs.claim(
-        job_id, index, worker=worker, holder=reaper.INSTANCE, dispatch=dispatch, lease_s=settings.job_lease_s
+        job_id, index, worker=worker, holder=tasks.INSTANCE, dispatch=dispatch, lease_s=settings.job_lease_s
     )
     if outcome != "claimed":
         logger.info("job %s pair %d: message of dispatch %d dropped (%s)", job_id, index, dispatch, outcome)
@@ -303,8 +301,6 @@ def fuse_job(
 
     ``claimed`` is the attempt when the caller already holds the job (a requeued planner).
     """
-    from services.worker import tasks
-
     record = jobs.get(job_id)
     pairs = pair_store(jobs)
     if record is None or record.status.final:
@@ -316,7 +312,7 @@ def fuse_job(
         return {"job_id": job_id, "status": "waiting"}
     attempt = claimed
     if attempt is None:
-        claim = reaper.claim(jobs, job_id, worker=worker, dispatch=record.dispatch, lease_s=settings.job_lease_s)
+        claim = tasks.claim(jobs, job_id, worker=worker, dispatch=record.dispatch, lease_s=settings.job_lease_s)
         if claim.record is None:
             return {"job_id": job_id, "status": "skipped"}
         attempt = claim.attempt
@@ -342,7 +338,7 @@ def fuse_job(
 def _fuse(
     options: Any, states: list[PairState], tmp: Path, job_id: str, settings: Settings, store: ArtifactStore, hooks: Any
 ) -> Any:
-    from services.worker import prepare, tasks
+    from services.worker import prepare
     from services.worker.pipeline import mosaic
     from services.worker.pipeline.geometry.dem import FramePoints
 

@@ -1,4 +1,8 @@
-"""Job leases on the worker side: renewed by the main process, reaped by any worker when they lapse.
+"""The worker main process's lease upkeep: renew the leases of the jobs its pool runs, requeue lapsed ones.
+
+Owns :class:`LeaseKeeper` (one :meth:`~LeaseKeeper.tick` per heartbeat, services/worker/celery_app.py)
+and what it needs to re-send a job; the calls a task makes on its own lease (claim, check) live
+in :mod:`services.worker.tasks`, which owns a job attempt's life cycle.
 
 Each worker's main process runs one heartbeat thread (services/worker/celery_app.py).  At every
 beat it renews the lease of each job its pool is running, then reaps: a running job whose lease
@@ -10,15 +14,14 @@ The pipeline runs in the pool's child processes, never in the main process, so a
 that holds the GIL for minutes (Open3D's pybind11 bindings do not release it) cannot stall the
 beat: a live worker's lease is renewed however long its job runs.
 
-A task calls :func:`claim` when its message arrives and :func:`check` at every stage boundary;
-a superseded attempt raises :class:`shared.jobs.AttemptSuperseded` and publishes nothing.
+A task claims its job when its message arrives and checks its ownership at every stage
+boundary (:func:`services.worker.tasks.claim`, :func:`services.worker.tasks.check`); a
+superseded attempt raises :class:`shared.jobs.AttemptSuperseded` and publishes nothing.
 """
 
 from __future__ import annotations
 
 import logging
-import os
-import socket
 import time
 import uuid
 from collections.abc import Callable, Iterable
@@ -26,18 +29,11 @@ from typing import Any
 
 import redis
 
-from shared.jobs import AttemptSuperseded, Claim, JobRecord, JobStore
+from shared.jobs import JobRecord, JobStore
 from shared.pairs import PairState, PairStore, pair_store
 from shared.schemas import TaskPayload
 
 logger = logging.getLogger("marsprint.worker")
-
-#: This worker process's lease identity: made once in the main process (children inherit it by
-#: fork), unique per start, so a worker restarted under the same node name (a container's
-#: hostname survives a restart) never mistakes its predecessor's leases for its own.
-INSTANCE = f"{socket.gethostname()}:{os.getpid()}:{uuid.uuid4().hex[:8]}"
-#: The worker's main process (this module is imported there, before the pool forks).
-MAIN_PID = os.getpid()
 
 #: ``send(payload, queue, job_id, dispatch)`` hands one message to the broker.
 SendFn = Callable[[dict[str, Any], str, str, int], None]
@@ -75,7 +71,7 @@ class LeaseKeeper:
     jobs : JobStore
         The job store (leases live beside the records).
     holder : str
-        This worker's lease identity (:data:`INSTANCE`).
+        This worker's lease identity (:data:`services.worker.tasks.INSTANCE`).
     lease_s : float
         Lease length, seconds (``Settings.job_lease_s``).
     period_s : float
@@ -171,51 +167,3 @@ class LeaseKeeper:
             logger.warning("job %s: could not send dispatch %d: %s", record.id, dispatch, exc)
             return
         self.jobs.dispatched(record.id)
-
-
-def claim(jobs: JobStore, job_id: str, *, worker: str, dispatch: int, lease_s: float) -> Claim:
-    """Claim a delivered job for this worker, or say why its message is dropped (see JobStore.claim)."""
-    result = jobs.claim(job_id, worker=worker, holder=INSTANCE, dispatch=dispatch, lease_s=lease_s)
-    if result.outcome != "claimed":
-        logger.info("job %s: message of dispatch %d dropped (%s)", job_id, dispatch, result.outcome)
-    return result
-
-
-def claim_or_start(
-    jobs: JobStore, job_id: str, *, worker: str, dispatch: int | None, lease_s: float
-) -> tuple[JobRecord | None, int | None]:
-    """Take a delivered job: under a lease when the message is numbered, else without one.
-
-    Returns the job record (None: the message is to be skipped, the job being final, unknown
-    or held by a live worker) and the attempt that fences this worker's writes (None without a
-    lease: direct calls in tests).
-    """
-    if dispatch is None:
-        return jobs.start(job_id, worker), None
-    record = claim(jobs, job_id, worker=worker, dispatch=dispatch, lease_s=lease_s).record
-    return record, None if record is None else record.attempts
-
-
-def orphaned() -> bool:
-    """Return True in a pool child whose main process died (nobody renews its lease or acks its message)."""
-    return os.getpid() != MAIN_PID and os.getppid() != MAIN_PID
-
-
-def check(jobs: JobStore, job_id: str, attempt: int) -> None:
-    """Raise :class:`AttemptSuperseded` when this attempt must stop (called at every stage boundary).
-
-    It must when another attempt owns the job now, and when this is a pool child orphaned by the
-    death of its main process: its lease is about to lapse and the job to run elsewhere, so going
-    on would only burn a core.  A Redis error is not taken for a loss: the attempt goes on, and
-    its final status is fenced anyway.
-    """
-    if orphaned():
-        logger.warning("job %s: the worker's main process is gone; attempt %d stops", job_id, attempt)
-        raise AttemptSuperseded(job_id, attempt)
-    try:
-        lost = jobs.superseded(job_id, attempt)
-    except redis.RedisError as exc:
-        logger.warning("job %s: ownership unreadable: %s", job_id, exc)
-        return
-    if lost:
-        raise AttemptSuperseded(job_id, attempt)

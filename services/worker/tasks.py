@@ -1,16 +1,23 @@
-"""The one Celery task: validate the payload, run the pipeline, publish artifacts, record status.
+"""A job attempt's life cycle: the Celery task claims the job under its lease, runs it, records its status.
 
-A thin adapter (no numerical code here): :func:`run_job` owns the job record's life cycle and
-records every outcome as a final status (``failures.job_failure`` picks status and code); the
-pipeline (imported lazily, so this module stays light) owns the work.  A job that is already final when its message
-arrives (cancelled while queued, or finished before a redelivery) is skipped.
+Owns the one job task and the calls an attempt makes on its own lease: :func:`claim` (or
+:func:`claim_or_start`) when its message arrives and :func:`check` at every stage boundary, so
+a superseded attempt raises :class:`shared.jobs.AttemptSuperseded` and publishes nothing (the
+main process's lease upkeep, renewing and reaping, is :mod:`services.worker.reaper`).  A thin
+adapter (no numerical code here): :func:`run_job` records every outcome as a final status
+(``failures.job_failure`` picks status and code); the pipeline (imported lazily, so this module
+stays light) owns the work.  A job that is already final when its message arrives (cancelled
+while queued, or finished before a redelivery) is skipped.
 """
 
 from __future__ import annotations
 
 import logging
+import os
+import socket
 import tempfile
 import time
+import uuid
 from pathlib import Path
 from typing import Any
 
@@ -18,18 +25,24 @@ import redis
 from celery import Task
 from pydantic import ValidationError
 
-from services.worker import reaper
 from services.worker.celery_app import app
 from services.worker.failures import job_failure
 from shared.config import Settings, get_settings
 from shared.errors import CancelledError, InputError, InvalidTaskPayloadError, StorageError
-from shared.jobs import TASK_NAME, AttemptSuperseded, JobStore, StoredArtifact
+from shared.jobs import TASK_NAME, AttemptSuperseded, Claim, JobRecord, JobStore, StoredArtifact
 from shared.report import MetricsReport
 from shared.schemas import ARTIFACT_MEDIA_TYPES, ErrorResponse, JobKind, JobStatus, RoverSource, TaskPayload
 from shared.storage import ArtifactStore, store_from_settings
 
 logger = logging.getLogger("marsprint.worker")
 
+
+#: This worker process's lease identity: made once in the main process (children inherit it by
+#: fork), unique per start, so a worker restarted under the same node name (a container's
+#: hostname survives a restart) never mistakes its predecessor's leases for its own.
+INSTANCE = f"{socket.gethostname()}:{os.getpid()}:{uuid.uuid4().hex[:8]}"
+#: The worker's main process (Celery imports its task modules there, before the pool forks).
+MAIN_PID = os.getpid()
 
 #: How long the final status write keeps retrying while Redis is unreachable (a restart).
 FINISH_RETRY_S = 30.0
@@ -49,7 +62,7 @@ class JobTask(Task):  # type: ignore[misc]
         error = job_failure(exc, settings=settings, job_id=task_id).error
         try:
             # Fenced by this worker's lease: a superseded attempt's failure is not the job's.
-            if JobStore.from_settings(settings).finish(task_id, JobStatus.failed, error=error, lease=reaper.INSTANCE):
+            if JobStore.from_settings(settings).finish(task_id, JobStatus.failed, error=error, lease=INSTANCE):
                 logger.error("job %s: failed (%s) outside the task body: %r", task_id, error.code, exc)
         except redis.RedisError as store_exc:
             logger.error("job %s: could not record its failure (%s): %s", task_id, error.code, store_exc)
@@ -80,7 +93,7 @@ class _JobHooks:
 
     def should_cancel(self) -> bool:
         if self.attempt is not None:
-            reaper.check(self.jobs, self.job_id, self.attempt)  # a superseded attempt stops here
+            check(self.jobs, self.job_id, self.attempt)  # a superseded attempt stops here
         try:
             return self.jobs.cancel_requested(self.job_id)
         except redis.RedisError as exc:
@@ -108,7 +121,7 @@ def run_job(
     settings, jobs, store : optional
         Injected in tests; built from the process settings otherwise.
     dispatch : int, optional
-        The message's dispatch number: the job is claimed under a lease (services/worker/reaper.py).
+        The message's dispatch number: the job is claimed under a lease (:func:`claim_or_start`).
         None claims it without one (direct calls in tests).
 
     Returns
@@ -134,9 +147,7 @@ def run_job(
         return pair_tasks.plan_job(
             task, worker=worker, dispatch=dispatch, settings=settings, jobs=jobs, store=store, celery=app
         )
-    record, attempt = reaper.claim_or_start(
-        jobs, job_id, worker=worker, dispatch=dispatch, lease_s=settings.job_lease_s
-    )
+    record, attempt = claim_or_start(jobs, job_id, worker=worker, dispatch=dispatch, lease_s=settings.job_lease_s)
     if record is None:
         logger.info("job %s is final, unknown or held by a live worker; message skipped", job_id)
         return {"job_id": job_id, "status": "skipped"}
@@ -241,7 +252,55 @@ def _publish(store: ArtifactStore, job_id: str, out_dir: Path, hooks: _JobHooks)
     for name in ARTIFACT_MEDIA_TYPES:
         path = out_dir / name
         if hooks.attempt is not None:
-            reaper.check(hooks.jobs, job_id, hooks.attempt)
+            check(hooks.jobs, job_id, hooks.attempt)
         if path.is_file():
             published.append(StoredArtifact(name=name, size_bytes=store.put_file(job_id, name, path)))
     return published
+
+
+def claim(jobs: JobStore, job_id: str, *, worker: str, dispatch: int, lease_s: float) -> Claim:
+    """Claim a delivered job for this worker, or say why its message is dropped (see JobStore.claim)."""
+    result = jobs.claim(job_id, worker=worker, holder=INSTANCE, dispatch=dispatch, lease_s=lease_s)
+    if result.outcome != "claimed":
+        logger.info("job %s: message of dispatch %d dropped (%s)", job_id, dispatch, result.outcome)
+    return result
+
+
+def claim_or_start(
+    jobs: JobStore, job_id: str, *, worker: str, dispatch: int | None, lease_s: float
+) -> tuple[JobRecord | None, int | None]:
+    """Take a delivered job: under a lease when the message is numbered, else without one.
+
+    Returns the job record (None: the message is to be skipped, the job being final, unknown
+    or held by a live worker) and the attempt that fences this worker's writes (None without a
+    lease: direct calls in tests).
+    """
+    if dispatch is None:
+        return jobs.start(job_id, worker), None
+    record = claim(jobs, job_id, worker=worker, dispatch=dispatch, lease_s=lease_s).record
+    return record, None if record is None else record.attempts
+
+
+def orphaned() -> bool:
+    """Return True in a pool child whose main process died (nobody renews its lease or acks its message)."""
+    return os.getpid() != MAIN_PID and os.getppid() != MAIN_PID
+
+
+def check(jobs: JobStore, job_id: str, attempt: int) -> None:
+    """Raise :class:`AttemptSuperseded` when this attempt must stop (called at every stage boundary).
+
+    It must when another attempt owns the job now, and when this is a pool child orphaned by the
+    death of its main process: its lease is about to lapse and the job to run elsewhere, so going
+    on would only burn a core.  A Redis error is not taken for a loss: the attempt goes on, and
+    its final status is fenced anyway.
+    """
+    if orphaned():
+        logger.warning("job %s: the worker's main process is gone; attempt %d stops", job_id, attempt)
+        raise AttemptSuperseded(job_id, attempt)
+    try:
+        lost = jobs.superseded(job_id, attempt)
+    except redis.RedisError as exc:
+        logger.warning("job %s: ownership unreadable: %s", job_id, exc)
+        return
+    if lost:
+        raise AttemptSuperseded(job_id, attempt)

@@ -7,7 +7,7 @@ import pytest
 import redis
 
 from services.worker import reaper
-from shared.jobs import AttemptSuperseded, JobRecord, JobStore
+from shared.jobs import JobRecord, JobStore
 from shared.schemas import JobKind, JobOptions, JobStatus, TaskInputs, TaskPayload
 
 
@@ -88,15 +88,3 @@ def test_an_unsent_requeue_is_sent_by_a_later_beat(jobs):
         other.tick()
         time.sleep(0.05)
     assert [(job_id, dispatch) for _, _, job_id, dispatch in outbox.sent] == [(rec.id, 2)]
-
-
-def test_check_raises_for_a_superseded_attempt_only(jobs):
-    rec = new_job(jobs)
-    first = jobs.claim(rec.id, worker="a", holder="A", dispatch=1, lease_s=0.01)
-    reaper.check(jobs, rec.id, first.attempt)
-    time.sleep(0.05)
-    jobs.reap()
-    second = jobs.claim(rec.id, worker="b", holder="B", dispatch=2, lease_s=30)
-    with pytest.raises(AttemptSuperseded):
-        reaper.check(jobs, rec.id, first.attempt)
-    reaper.check(jobs, rec.id, second.attempt)

@@ -1,4 +1,5 @@
 import json
+import time
 import uuid
 from pathlib import Path
 
@@ -10,7 +11,7 @@ from services.worker import celery_app, prepare, tasks
 from services.worker.pipeline import run
 from shared.config import Settings
 from shared.errors import CancelledError, NoTextureError, StorageError
-from shared.jobs import TASK_NAME, JobRecord, JobStore
+from shared.jobs import TASK_NAME, AttemptSuperseded, JobRecord, JobStore
 from shared.schemas import JobKind, JobOptions, JobStatus, RoverSource, TaskInputs, TaskPayload
 from shared.storage import LocalArtifactStore
 
@@ -316,3 +317,16 @@ def test_a_full_store_fails_the_job_and_frees_what_it_wrote(env, fake, monkeypat
     assert run_it(env, payload) == {"job_id": job_id, "status": "failed", "error": "artifact_store_error"}
     assert "No space left" in jobs.get(job_id).error_detail
     assert not (store.root / job_id).exists()
+
+
+def test_check_raises_for_a_superseded_attempt_only(env):
+    _, jobs, store = env
+    job_id, _ = submit(jobs, store)
+    first = jobs.claim(job_id, worker="a", holder="A", dispatch=1, lease_s=0.01)
+    tasks.check(jobs, job_id, first.attempt)
+    time.sleep(0.05)
+    jobs.reap()
+    second = jobs.claim(job_id, worker="b", holder="B", dispatch=2, lease_s=30)
+    with pytest.raises(AttemptSuperseded):
+        tasks.check(jobs, job_id, first.attempt)
+    tasks.check(jobs, job_id, second.attempt)
