@@ -21,11 +21,10 @@ from typing import Any
 import numpy as np
 
 from benchmarks import ablation, common
-from services.worker.pipeline.completion import complete_surface
+from services.worker.pipeline.completion import complete_surface, depth_from_disparity
 from services.worker.pipeline.geometry.raster import rasterize_top
 from services.worker.pipeline.metrics.completion import completion_metrics, topology_metrics
 from services.worker.pipeline.params import DEFAULT_PARAMS
-from services.worker.pipeline.pointcloud import depth_from_disparity
 from services.worker.pipeline.types import Mesh
 from shared.errors import PipelineError
 from shared.schemas import Calibration, CompletionMethod, StereoMethod

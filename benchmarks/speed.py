@@ -31,10 +31,10 @@ import numpy as np
 
 from benchmarks import common, study_way
 from services.worker.pipeline import run, synth
+from services.worker.pipeline.completion import backproject, clean_cloud
 from services.worker.pipeline.completion.pointset import poisson_mesh
 from services.worker.pipeline.metrics.completion import completion_metrics
 from services.worker.pipeline.params import DEFAULT_PARAMS
-from services.worker.pipeline.pointcloud import backproject, clean_cloud
 from services.worker.pipeline.printable import make_printable
 from services.worker.pipeline.resources import StageClock
 from services.worker.pipeline.types import Mesh

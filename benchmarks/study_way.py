@@ -27,10 +27,10 @@ from typing import Any
 
 import numpy as np
 
+from services.worker.pipeline.completion import backproject, depth_from_disparity
 from services.worker.pipeline.completion.pointset import poisson_mesh
 from services.worker.pipeline.geometry.image import to_grey
 from services.worker.pipeline.params import DEFAULT_PARAMS, CloudParams
-from services.worker.pipeline.pointcloud import backproject, depth_from_disparity
 from services.worker.pipeline.resources import StageClock
 from services.worker.pipeline.stereo import compute_disparity
 from shared.schemas import STUDY_CALIBRATION, Calibration, StereoMethod

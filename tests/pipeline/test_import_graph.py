@@ -38,7 +38,6 @@ STAGES = (
     "stereo",
     "stereo_sigma",
     "learned",
-    "pointcloud",
     "completion",
     "printable",
     "export",

@@ -17,7 +17,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from services.worker.pipeline import completion, export, inputs, pointcloud, printable, report, stereo
+from services.worker.pipeline import completion, export, inputs, printable, report, stereo
 from services.worker.pipeline.learned.runtime import LearnedConfig
 from services.worker.pipeline.params import DEFAULT_PARAMS, PipelineParams
 from services.worker.pipeline.progress import CancelFn, ProgressFn, never_cancel, no_progress
@@ -147,7 +147,7 @@ def reconstruct(job: RunInput, ctx: RunContext) -> MetricsReport:
             with_sigma=False,  # the single-pair print uses no per-pixel sigma (mosaic.pair_points does)
         )  # fmt: skip
     with _stage(ctx, clock, "depth"):
-        depth = pointcloud.depth_from_disparity(match.disparity, work_calib)
+        depth = completion.depth_from_disparity(match.disparity, work_calib)
         depth = np.where((depth > depth_range[0]) & (depth < depth_range[1]), depth, np.nan).astype(np.float32)
     with _stage(ctx, clock, "completion"):
         cloud_params = params.cloud.model_copy(update={"depth_min_m": depth_range[0], "depth_max_m": depth_range[1]})

@@ -1,9 +1,11 @@
-"""Stage 4: surface completion — the study's four methods and ours (``terrain``).
+"""Stages 3–4: from disparity to a completed surface — depth, the visible cloud, and completion.
 
-``complete_surface`` is the one entry point: it builds the cleaned visible cloud, runs the
-chosen method and flags each vertex observed (within τ of a visible point) or inferred.
-Methods live one per module: ``pointset`` (alpha, Poisson, hybrid; open3d), ``diffusion``
-(the study's grid fill), ``terrain`` (ours).
+Owns the job's depth step (:func:`depth_from_disparity`, with back-projection and cloud
+clean-up, from :mod:`~services.worker.pipeline.completion.cloud`) and surface completion, the
+study's four methods and ours (``terrain``).  ``complete_surface`` is the one entry point of
+completion: it builds the cleaned visible cloud, runs the chosen method and flags each vertex
+observed (within τ of a visible point) or inferred.  Methods live one per module: ``pointset``
+(alpha, Poisson, hybrid; open3d), ``diffusion`` (the study's grid fill), ``terrain`` (ours).
 """
 
 from __future__ import annotations
@@ -16,16 +18,33 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from services.worker.pipeline.checks import check_shape
+from services.worker.pipeline.completion.cloud import (
+    backproject,
+    clean_cloud,
+    depth_from_disparity,
+    pixel_rays,
+    visible_cloud,
+    voxel_downsample,
+)
 from services.worker.pipeline.completion.diffusion import diffusion_mesh
 from services.worker.pipeline.completion.pointset import alpha_mesh, hybrid_mesh, poisson_mesh
 from services.worker.pipeline.completion.terrain import terrain_mesh
 from services.worker.pipeline.params import CloudParams, CompletionParams
-from services.worker.pipeline.pointcloud import visible_cloud
 from services.worker.pipeline.types import BoolArray, Float32Array, FloatArray, Mesh
 from shared.errors import DegenerateGeometryError, NoValidDepthError
 from shared.schemas import Calibration, CompletionMethod
 
-__all__ = ["CompletionResult", "complete_surface", "observed_flags"]
+__all__ = [
+    "CompletionResult",
+    "backproject",
+    "clean_cloud",
+    "complete_surface",
+    "depth_from_disparity",
+    "observed_flags",
+    "pixel_rays",
+    "visible_cloud",
+    "voxel_downsample",
+]
 
 
 @dataclass(frozen=True)

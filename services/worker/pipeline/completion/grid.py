@@ -9,7 +9,7 @@ from __future__ import annotations
 import numpy as np
 import numpy.typing as npt
 
-from services.worker.pipeline.pointcloud import pixel_rays
+from services.worker.pipeline.completion.cloud import pixel_rays
 from services.worker.pipeline.types import BoolArray, Float32Array, FloatArray, IntArray
 from shared.schemas import Calibration
 

@@ -12,7 +12,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from services.worker.pipeline import inputs, pointcloud, stereo
+from services.worker.pipeline import completion, inputs, stereo
 from services.worker.pipeline.geometry.dem import FramePoints
 from services.worker.pipeline.mosaic.frames import CAMERA_FRAME, camera_to_rover_enu, rover_frame_name
 from services.worker.pipeline.params import PipelineParams
@@ -103,7 +103,7 @@ def pair_points(job: RunInput, ctx: RunContext, *, pair_id: str) -> FramePoints:
     valid = np.isfinite(disp) & (disp > 0)
     fb = work.fx * work.baseline_m
     z = np.where(valid, fb / np.where(valid, disp, 1.0), np.nan)
-    rays = pointcloud.pixel_rays(uu.astype(np.float64), vv.astype(np.float64), work)  # (h, w, 3), unit z
+    rays = completion.pixel_rays(uu.astype(np.float64), vv.astype(np.float64), work)  # (h, w, 3), unit z
     ray_len = np.linalg.norm(rays, axis=-1)
     rng = z * ray_len  # distance from the camera centre, metres
     sig_d = sigma_d if sigma_d is not None else np.full(z.shape, params.stereo.sigma_floor_px)

@@ -1,4 +1,8 @@
-"""Stage 3: depth from disparity, back-projection and point-cloud clean-up.
+"""Completion's first step: depth from disparity, back-projection and point-cloud clean-up.
+
+Re-exported by :mod:`services.worker.pipeline.completion` (the job's depth step calls
+``completion.depth_from_disparity``; ``complete_surface`` builds its cloud with
+:func:`visible_cloud`).
 
 The study's conventions throughout: camera frame x right, y up, z forward (metres);
 ``x = (u - cx) z / fx``, ``y = -(v - cy) z / fy``.  Everything is vectorised numpy/scipy,

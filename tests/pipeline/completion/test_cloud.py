@@ -1,14 +1,14 @@
 import numpy as np
 import pytest
 
-from services.worker.pipeline.params import CloudParams
-from services.worker.pipeline.pointcloud import (
+from services.worker.pipeline.completion.cloud import (
     backproject,
     clean_cloud,
     depth_from_disparity,
     visible_cloud,
     voxel_downsample,
 )
+from services.worker.pipeline.params import CloudParams
 from shared.errors import DegenerateGeometryError, InputShapeError, NoValidDepthError
 from shared.schemas import STUDY_CALIBRATION
 
