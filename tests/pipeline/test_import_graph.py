@@ -3,8 +3,11 @@
 A static scan of every ``import`` in ``services/worker/pipeline`` (lazy imports inside
 functions and ``TYPE_CHECKING`` blocks included), so the rules hold without importing torch,
 Open3D or anything else: the pipeline imports nothing of the worker layer (rover sources,
-Celery, the CLI), the API (FastAPI) or the process settings (``shared.config``); stages do
-not import the metrics and metrics do not import stages; ``geometry`` is a leaf.
+Celery, the CLI, nor any other module of ``services/worker`` outside the pipeline: decoding
+uploads, fetching and leases are the worker layer's), the API (FastAPI) or the process
+settings (``shared.config``); stages do not import the metrics and metrics do not import
+stages; ``geometry`` is a leaf; and no module loads the matchers the default method does not
+run (``stereo_alternatives``).
 """
 
 from __future__ import annotations
@@ -36,6 +39,7 @@ STAGES = (
     "camera",
     "rectify",
     "stereo",
+    "stereo_alternatives",
     "stereo_sigma",
     "learned",
     "completion",
@@ -44,6 +48,10 @@ STAGES = (
     "preview",
     "mosaic",
 )
+#: Entered only for a method other than the default (``JobOptions.stereo``, sgbm-refined): no
+#: pipeline module imports it when loaded, so the default job never does (``stereo.match_pair``
+#: imports it inside the branch of the other methods).
+OFF_DEFAULT_PATH = (f"{PIPELINE}.stereo_alternatives",)
 #: What the geometry leaf may import from the project besides itself.
 LEAF_ALLOWED = (f"{PIPELINE}.geometry", f"{PIPELINE}.checks", f"{PIPELINE}.types", "shared.errors")
 
@@ -75,6 +83,15 @@ def imported_names(source: str, module: str, *, is_package: bool = False) -> set
     return names
 
 
+def module_level_imports(source: str, module: str, *, is_package: bool = False) -> set[str]:
+    """The names a module imports when it is loaded (statements at its top level only)."""
+    names: set[str] = set()
+    for node in ast.parse(source).body:
+        if isinstance(node, ast.Import | ast.ImportFrom):
+            names |= imported_names(ast.unparse(node), module, is_package=is_package)
+    return names
+
+
 def within(name: str, prefixes: tuple[str, ...]) -> bool:
     return any(name == p or name.startswith(p + ".") for p in prefixes)
 
@@ -88,6 +105,12 @@ def pipeline_modules() -> dict[str, set[str]]:
 
 
 MODULES = pipeline_modules()
+LOADED = {
+    module_name(path): module_level_imports(
+        path.read_text(encoding="utf-8"), module_name(path), is_package=path.name == "__init__.py"
+    )
+    for path in sorted((ROOT / "services" / "worker" / "pipeline").rglob("*.py"))
+}
 
 
 def in_part(module: str, parts: tuple[str, ...]) -> bool:
@@ -113,6 +136,20 @@ def test_scanner_sees_lazy_relative_and_from_imports() -> None:
 @pytest.mark.parametrize("module", list(MODULES))
 def test_pipeline_imports_no_worker_layer_api_or_settings(module: str) -> None:
     assert sorted(n for n in MODULES[module] if within(n, FORBIDDEN)) == []
+
+
+@pytest.mark.parametrize("module", list(MODULES))
+def test_pipeline_imports_nothing_of_the_worker_layer(module: str) -> None:
+    # Decoding uploads, fetching, leases and tasks are the worker layer's (services/worker/*.py).
+    worker = [n for n in MODULES[module] if within(n, ("services.worker",)) and not within(n, (PIPELINE,))]
+    assert sorted(worker) == []
+
+
+@pytest.mark.parametrize("module", list(LOADED))
+def test_no_module_loads_what_the_default_stereo_method_does_not_run(module: str) -> None:
+    assert sorted(n for n in LOADED[module] if within(n, OFF_DEFAULT_PATH)) == []
+    if module == f"{PIPELINE}.stereo":  # it does import it, lazily
+        assert within(f"{PIPELINE}.stereo_alternatives", tuple(MODULES[module]))
 
 
 @pytest.mark.parametrize("module", [m for m in MODULES if in_part(m, STAGES)])

@@ -1,7 +1,5 @@
 from __future__ import annotations
 
-import sys
-import types
 from collections.abc import Callable
 
 import numpy as np
@@ -17,7 +15,6 @@ from services.worker.pipeline.stereo import (
     fill_small_gaps,
     left_right_consistency,
     masked_median,
-    match_pair,
 )
 from shared.errors import InputShapeError
 from shared.schemas import Calibration, StereoMethod
@@ -164,44 +161,6 @@ def test_search_range_is_capped_by_width() -> None:
     assert disparity_search_range(90, PARAMS) == 80
     with pytest.raises(InputShapeError, match="narrow"):
         disparity_search_range(16, PARAMS)
-
-
-# --- learned methods are dispatched, not implemented here -----------------------------------
-
-
-def test_learned_methods_are_dispatched_with_their_configuration(monkeypatch: pytest.MonkeyPatch) -> None:
-    from services.worker.pipeline.learned.runtime import LearnedConfig, LearnedRun
-    from services.worker.pipeline.params import LearnedParams
-
-    calls: list[tuple[StereoMethod, int | None, LearnedConfig, LearnedParams]] = []
-
-    def infer_learned(
-        left: np.ndarray,
-        right: np.ndarray,
-        method: StereoMethod,
-        config: LearnedConfig,
-        *,
-        max_disparity: int | None,
-        iters: int | None,
-        params: LearnedParams,
-    ) -> LearnedRun:
-        calls.append((method, max_disparity, config, params))
-        out = np.full(left.shape, 5.0, np.float32)
-        out[0, 0] = -1.0
-        return LearnedRun(out, {"method": str(method), "device": "cpu", "seconds": 0.0})
-
-    fake = types.ModuleType("services.worker.pipeline.learned")
-    fake.infer_learned = infer_learned  # type: ignore[attr-defined]
-    monkeypatch.setitem(sys.modules, "services.worker.pipeline.learned", fake)
-    img = np.random.default_rng(0).random((30, 40)).astype(np.float32)
-    disp = compute_disparity(img, img, StereoMethod.raft, PARAMS)
-    assert calls[-1][:2] == (StereoMethod.raft, None)
-    assert np.isnan(disp[0, 0]) and np.all(disp.ravel()[1:] == 5.0)
-    config, tiles = LearnedConfig(device="cpu"), LearnedParams(tile_overlap_rows=8)
-    match = match_pair(img, img, StereoMethod.psmnet, PARAMS, max_disparity=20, learned=config, learned_params=tiles)
-    assert calls[-1] == (StereoMethod.psmnet, 32, config, tiles)
-    assert match.learned_info == {"method": "psmnet", "device": "cpu", "seconds": 0.0}
-    assert match_pair(img, img, StereoMethod.sgbm, PARAMS).learned_info is None
 
 
 # --- helpers on hand-made arrays ------------------------------------------------------------

@@ -1,17 +1,12 @@
-"""Stage 2 — stereo: disparity from a rectified grey pair.
+"""Stage 2 — stereo: the matcher's input preparation, its search range and the default matcher.
 
-Classical matchers run OpenCV's semi-global block matching:
-
-* ``sgbm`` — the study's exact configuration (block 7, P1 = 8·3·b², P2 = 32·3·b² on
-  single-channel grey, uniqueness 10, speckle 150/2, disp12MaxDiff 1, preFilterCap 63,
-  ``MODE_SGBM_3WAY``).
-* ``sgbm-wls`` — the study's SGBM followed by ximgproc's WLS filter (right matcher,
-  λ = 8000, σ_color = 1.5).
-* ``sgbm-refined`` — ours: the calibrated search range, a small block with weaker
-  penalties, the left border padded so it is matched at all, a full left-right consistency
-  check against a right-view match, and background filling of short occlusion gaps.
-
-Learned matchers are dispatched to :mod:`services.worker.pipeline.learned`.
+Owns :func:`match_pair` and what the default method runs: the search range
+(:func:`disparity_search_range`, :func:`estimate_search_range`) and ``sgbm-refined`` — ours,
+on OpenCV's semi-global block matching: the calibrated search range, a small block with weaker
+penalties, the left border padded so it is matched at all, a full left-right consistency check
+against a right-view match, and background filling of short occlusion gaps.  Every other
+method (the study's ``sgbm`` and ``sgbm-wls``, the learned matchers) is dispatched to
+:mod:`services.worker.pipeline.stereo_alternatives`, which the default job never enters.
 Disparity convention: ``(H, W)`` float32 pixels, left ``(u, v)`` ↔ right ``(u − d, v)``,
 NaN = invalid (as the study, d ≤ 0 is invalid).
 """
@@ -29,7 +24,7 @@ from services.worker.pipeline.checks import check_same_shape, check_shape
 from services.worker.pipeline.geometry.image import nearest_along_row, row_neighbours
 from services.worker.pipeline.learned.runtime import LearnedConfig
 from services.worker.pipeline.params import LearnedParams, StereoParams
-from shared.errors import InputShapeError, StageError
+from shared.errors import InputShapeError
 from shared.schemas import Calibration, StereoMethod
 
 Float32Array = npt.NDArray[np.float32]
@@ -193,31 +188,15 @@ def match_pair(
         # A depth range bounds the search only loosely (z_min = 5 cm is thousands of pixels):
         # measure the scene's own range on a coarse probe and search just beyond it.
         n_disp = estimate_search_range(left, right, params, n_disp)
-    if method not in CLASSICAL_METHODS:
-        from services.worker.pipeline.learned import infer_learned
-        from services.worker.pipeline.params import DEFAULT_PARAMS
+    if method is not StereoMethod.sgbm_refined:
+        from services.worker.pipeline import stereo_alternatives
 
-        run = infer_learned(
-            left,
-            right,
-            method,
-            learned or LearnedConfig(),
-            max_disparity=n_disp if bounded else None,
-            iters=iters,
-            params=learned_params or DEFAULT_PARAMS.learned,
-        )
-        disp = np.asarray(run.disparity)
-        check_shape(disp, left.shape, "disparity")
-        disp = _invalid_to_nan(disp.astype(np.float32))
-        return StereoMatch(disp, dict(run.info), _sigma(left, right, disp, params, None, with_sigma))
-    l8, r8 = _to_uint8(left), _to_uint8(right)
-    lr: Float32Array | None = None
-    if method is StereoMethod.sgbm:
-        disp = _invalid_to_nan(_fixed_to_float(_study_matcher(params, n_disp).compute(l8, r8)))
-    elif method is StereoMethod.sgbm_wls:
-        disp = _sgbm_wls(l8, r8, params, n_disp)
-    else:
-        disp, lr = _sgbm_refined(l8, r8, params, n_disp)
+        disp, info = stereo_alternatives.match_alternative(
+            left, right, method, params, n_disp, max_disparity=n_disp if bounded else None,
+            iters=iters, learned=learned, learned_params=learned_params,
+        )  # fmt: skip
+        return StereoMatch(disp, info, _sigma(left, right, disp, params, None, with_sigma))
+    disp, lr = _sgbm_refined(_to_uint8(left), _to_uint8(right), params, n_disp)
     return StereoMatch(disp, None, _sigma(left, right, disp, params, lr, with_sigma))
 
 
@@ -302,48 +281,6 @@ def _invalid_to_nan(disp: Float32Array) -> Float32Array:
     with np.errstate(invalid="ignore"):
         disp[~(disp > 0)] = np.nan
     return disp
-
-
-def _study_matcher(params: StereoParams, n_disp: int) -> Any:
-    import cv2
-
-    b = params.block_size
-    # The study used OpenCV's three-channel formula (8·3·b²) although it matched single-channel
-    # grey; kept as is so "sgbm" reproduces its figures.
-    return cv2.StereoSGBM.create(
-        minDisparity=params.min_disparity,
-        numDisparities=n_disp,
-        blockSize=b,
-        P1=params.p1_factor * 3 * b * b,
-        P2=params.p2_factor * 3 * b * b,
-        disp12MaxDiff=params.disp12_max_diff,
-        uniquenessRatio=params.uniqueness_ratio,
-        speckleWindowSize=params.speckle_window,
-        speckleRange=params.speckle_range,
-        preFilterCap=params.prefilter_cap,
-        mode=cv2.STEREO_SGBM_MODE_SGBM_3WAY,
-    )
-
-
-def _sgbm_wls(l8: npt.NDArray[np.uint8], r8: npt.NDArray[np.uint8], params: StereoParams, n_disp: int) -> Float32Array:
-    import cv2
-
-    if not hasattr(cv2, "ximgproc"):
-        raise StageError("sgbm-wls needs OpenCV's ximgproc module (opencv-contrib-python-headless)", stage="stereo")
-    left_matcher = _study_matcher(params, n_disp)
-    right_matcher = cv2.ximgproc.createRightMatcher(left_matcher)
-    raw_left = left_matcher.compute(l8, r8)
-    raw_right = right_matcher.compute(r8, l8)
-    wls = cv2.ximgproc.createDisparityWLSFilter(left_matcher)
-    wls.setLambda(params.wls_lambda)
-    wls.setSigmaColor(params.wls_sigma_color)
-    filtered = wls.filter(raw_left, l8, disparity_map_right=raw_right)
-    disp = _fixed_to_float(filtered)
-    if params.wls_min_confidence > 0:
-        # The confidence map is 0..255; the threshold is given on 0..1.
-        confidence = wls.getConfidenceMap() / 255.0
-        disp[confidence < params.wls_min_confidence] = np.nan
-    return _invalid_to_nan(disp)
 
 
 def _refined_matcher(params: StereoParams, n_disp: int) -> Any:
