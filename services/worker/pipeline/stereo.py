@@ -21,14 +21,18 @@ import numpy as np
 import numpy.typing as npt
 
 from services.worker.pipeline.checks import check_same_shape, check_shape
-from services.worker.pipeline.geometry.image import nearest_along_row, row_neighbours
+from services.worker.pipeline.geometry.image import (
+    fill_small_gaps,
+    left_right_consistency,
+    lr_disagreement,
+    masked_median,
+)
 from services.worker.pipeline.learned.runtime import LearnedConfig
 from services.worker.pipeline.params import LearnedParams, StereoParams
 from shared.errors import InputShapeError
 from shared.schemas import Calibration, StereoMethod
 
 Float32Array = npt.NDArray[np.float32]
-BoolArray = npt.NDArray[np.bool_]
 
 #: OpenCV's SGBM works in whole multiples of 16 disparities.
 _DISPARITY_STEP = 16
@@ -333,103 +337,3 @@ def _sgbm_refined(
     if params.refined_median_size > 1:
         disp_left = masked_median(disp_left, params.refined_median_size)
     return disp_left, lr
-
-
-def masked_median(disparity: Float32Array, size: int) -> Float32Array:
-    """Median-filter the valid disparities, leaving the invalid ones invalid.
-
-    Parameters
-    ----------
-    disparity : (H, W) float32, pixels
-        NaN = invalid.
-    size : int
-        Window side, 3 or 5 (OpenCV's float median supports no larger).
-
-    Returns
-    -------
-    (H, W) float32
-        Invalid pixels are first given their row's nearest valid value so they do not pull
-        the median of their neighbours towards a placeholder, then masked again.
-    """
-    import cv2
-
-    check_shape(disparity, ("H", "W"), "disparity")
-    valid = np.isfinite(disparity)
-    if not valid.any():
-        return disparity.copy()
-    filled = np.nan_to_num(nearest_along_row(disparity, valid), nan=0.0).astype(np.float32)
-    smoothed = np.asarray(cv2.medianBlur(filled, size), dtype=np.float32)
-    out: Float32Array = np.where(valid, smoothed, np.float32(np.nan)).astype(np.float32)
-    return out
-
-
-def left_right_consistency(disp_left: Float32Array, disp_right: Float32Array, tolerance: float) -> BoolArray:
-    """Mark left-view disparities confirmed by the right view.
-
-    Parameters
-    ----------
-    disp_left : (H, W) float, pixels
-        Left-view disparity: left ``(u, v)`` ↔ right ``(u − d, v)``; NaN = invalid.
-    disp_right : (H, W) float, pixels
-        Right-view disparity: right ``(u, v)`` ↔ left ``(u + d, v)``; NaN = invalid.
-    tolerance : float
-        Largest accepted |d_L(u) − d_R(u − d_L(u))|, pixels.
-
-    Returns
-    -------
-    (H, W) bool
-        True where the left disparity is valid, lands inside the right image and agrees with
-        the right disparity found there (sampled at the nearest pixel).
-    """
-    check_shape(disp_left, ("H", "W"), "disp_left")
-    check_same_shape(disp_left, disp_right, ("disp_left", "disp_right"))
-    height, width = disp_left.shape
-    valid = np.isfinite(disp_left)
-    target = np.rint(np.arange(width)[None, :] - np.where(valid, disp_left, 0.0)).astype(np.int64)
-    inside = valid & (target >= 0) & (target < width)
-    back = disp_right[np.arange(height)[:, None], np.clip(target, 0, width - 1)]
-    with np.errstate(invalid="ignore"):
-        agree: BoolArray = inside & (np.abs(back - disp_left) <= tolerance)
-    return agree
-
-
-def lr_disagreement(disp_left: Float32Array, disp_right: Float32Array) -> Float32Array:
-    """Return |d_L(u) − d_R(u − d_L(u))|, (H, W) float32 pixels; NaN where either is unknown."""
-    check_same_shape(disp_left, disp_right, ("disp_left", "disp_right"))
-    height, width = disp_left.shape
-    target = np.rint(np.arange(width)[None, :] - np.nan_to_num(disp_left, nan=0.0)).astype(np.int64)
-    back = disp_right[np.arange(height)[:, None], np.clip(target, 0, width - 1)]
-    out: Float32Array = np.abs(back - disp_left).astype(np.float32)
-    out[(target < 0) | (target >= width)] = np.nan
-    return out
-
-
-def fill_small_gaps(disparity: Float32Array, max_gap: int) -> Float32Array:
-    """Fill short runs of invalid pixels along each row with the farther neighbour.
-
-    Parameters
-    ----------
-    disparity : (H, W) float32, pixels
-        NaN = invalid.
-    max_gap : int
-        Longest run (pixels) that is filled; runs touching the image border are left alone.
-
-    Returns
-    -------
-    (H, W) float32
-        A copy where each filled run takes the smaller (farther, background) of the two
-        disparities bounding it: after a left-right check the gaps are mostly occlusions,
-        which belong to the background surface.
-    """
-    check_shape(disparity, ("H", "W"), "disparity")
-    height, width = disparity.shape
-    valid = np.isfinite(disparity)
-    left_idx, right_idx = row_neighbours(valid)
-    bounded = (left_idx >= 0) & (right_idx < width)
-    rows = np.arange(height)[:, None]
-    left_val = disparity[rows, np.clip(left_idx, 0, width - 1)]
-    right_val = disparity[rows, np.clip(right_idx, 0, width - 1)]
-    fill = ~valid & bounded & (right_idx - left_idx - 1 <= max_gap)
-    out = disparity.copy()
-    out[fill] = np.minimum(left_val, right_val)[fill]
-    return out

@@ -1,8 +1,11 @@
-"""Image-grid helpers shared by stages and metrics: grey levels and nearest valid pixels along rows.
+"""Image-grid helpers shared by stages and metrics: grey levels, nearest valid pixels, disparity filters.
 
-Owns :func:`to_grey` (the one grey conversion: inputs, stereo metrics, benchmarks) and the
-row-neighbour search (:func:`row_neighbours`, :func:`nearest_along_row`) that stereo's gap
-filling and the Middlebury metrics share.  A leaf: numpy only.
+Owns :func:`to_grey` (the one grey conversion: stereo's input preparation, stereo metrics,
+benchmarks), the row-neighbour search (:func:`row_neighbours`, :func:`nearest_along_row`) that
+the gap filling and the Middlebury metrics share, and the filters of a NaN-masked disparity
+map that the refined matcher applies (:func:`left_right_consistency`, :func:`lr_disagreement`,
+:func:`fill_small_gaps`, :func:`masked_median`).  A leaf: numpy, and OpenCV's median filter
+imported where it is used.
 """
 
 from __future__ import annotations
@@ -12,11 +15,21 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
+from services.worker.pipeline.checks import check_same_shape, check_shape
 from shared.errors import InputShapeError
 
 BoolArray = npt.NDArray[np.bool_]
+Float32Array = npt.NDArray[np.float32]
 
-__all__ = ["nearest_along_row", "row_neighbours", "to_grey"]
+__all__ = [
+    "fill_small_gaps",
+    "left_right_consistency",
+    "lr_disagreement",
+    "masked_median",
+    "nearest_along_row",
+    "row_neighbours",
+    "to_grey",
+]
 
 #: Rec. 601 luma weights — the same as Pillow's "L" and OpenCV's RGB2GRAY, so grey levels
 #: match what the study's OpenCV code computed.
@@ -106,4 +119,104 @@ def nearest_along_row(values: npt.NDArray[np.floating], valid: BoolArray) -> npt
     rows = np.arange(height)[:, None]
     filled = values[rows, np.clip(pick, 0, width - 1)].astype(np.float64)
     out: npt.NDArray[np.float64] = np.where(has, filled, np.nan)
+    return out
+
+
+def masked_median(disparity: Float32Array, size: int) -> Float32Array:
+    """Median-filter the valid disparities, leaving the invalid ones invalid.
+
+    Parameters
+    ----------
+    disparity : (H, W) float32, pixels
+        NaN = invalid.
+    size : int
+        Window side, 3 or 5 (OpenCV's float median supports no larger).
+
+    Returns
+    -------
+    (H, W) float32
+        Invalid pixels are first given their row's nearest valid value so they do not pull
+        the median of their neighbours towards a placeholder, then masked again.
+    """
+    import cv2
+
+    check_shape(disparity, ("H", "W"), "disparity")
+    valid = np.isfinite(disparity)
+    if not valid.any():
+        return disparity.copy()
+    filled = np.nan_to_num(nearest_along_row(disparity, valid), nan=0.0).astype(np.float32)
+    smoothed = np.asarray(cv2.medianBlur(filled, size), dtype=np.float32)
+    out: Float32Array = np.where(valid, smoothed, np.float32(np.nan)).astype(np.float32)
+    return out
+
+
+def left_right_consistency(disp_left: Float32Array, disp_right: Float32Array, tolerance: float) -> BoolArray:
+    """Mark left-view disparities confirmed by the right view.
+
+    Parameters
+    ----------
+    disp_left : (H, W) float, pixels
+        Left-view disparity: left ``(u, v)`` ↔ right ``(u − d, v)``; NaN = invalid.
+    disp_right : (H, W) float, pixels
+        Right-view disparity: right ``(u, v)`` ↔ left ``(u + d, v)``; NaN = invalid.
+    tolerance : float
+        Largest accepted |d_L(u) − d_R(u − d_L(u))|, pixels.
+
+    Returns
+    -------
+    (H, W) bool
+        True where the left disparity is valid, lands inside the right image and agrees with
+        the right disparity found there (sampled at the nearest pixel).
+    """
+    check_shape(disp_left, ("H", "W"), "disp_left")
+    check_same_shape(disp_left, disp_right, ("disp_left", "disp_right"))
+    height, width = disp_left.shape
+    valid = np.isfinite(disp_left)
+    target = np.rint(np.arange(width)[None, :] - np.where(valid, disp_left, 0.0)).astype(np.int64)
+    inside = valid & (target >= 0) & (target < width)
+    back = disp_right[np.arange(height)[:, None], np.clip(target, 0, width - 1)]
+    with np.errstate(invalid="ignore"):
+        agree: BoolArray = inside & (np.abs(back - disp_left) <= tolerance)
+    return agree
+
+
+def lr_disagreement(disp_left: Float32Array, disp_right: Float32Array) -> Float32Array:
+    """Return |d_L(u) − d_R(u − d_L(u))|, (H, W) float32 pixels; NaN where either is unknown."""
+    check_same_shape(disp_left, disp_right, ("disp_left", "disp_right"))
+    height, width = disp_left.shape
+    target = np.rint(np.arange(width)[None, :] - np.nan_to_num(disp_left, nan=0.0)).astype(np.int64)
+    back = disp_right[np.arange(height)[:, None], np.clip(target, 0, width - 1)]
+    out: Float32Array = np.abs(back - disp_left).astype(np.float32)
+    out[(target < 0) | (target >= width)] = np.nan
+    return out
+
+
+def fill_small_gaps(disparity: Float32Array, max_gap: int) -> Float32Array:
+    """Fill short runs of invalid pixels along each row with the farther neighbour.
+
+    Parameters
+    ----------
+    disparity : (H, W) float32, pixels
+        NaN = invalid.
+    max_gap : int
+        Longest run (pixels) that is filled; runs touching the image border are left alone.
+
+    Returns
+    -------
+    (H, W) float32
+        A copy where each filled run takes the smaller (farther, background) of the two
+        disparities bounding it: after a left-right check the gaps are mostly occlusions,
+        which belong to the background surface.
+    """
+    check_shape(disparity, ("H", "W"), "disparity")
+    height, width = disparity.shape
+    valid = np.isfinite(disparity)
+    left_idx, right_idx = row_neighbours(valid)
+    bounded = (left_idx >= 0) & (right_idx < width)
+    rows = np.arange(height)[:, None]
+    left_val = disparity[rows, np.clip(left_idx, 0, width - 1)]
+    right_val = disparity[rows, np.clip(right_idx, 0, width - 1)]
+    fill = ~valid & bounded & (right_idx - left_idx - 1 <= max_gap)
+    out = disparity.copy()
+    out[fill] = np.minimum(left_val, right_val)[fill]
     return out
