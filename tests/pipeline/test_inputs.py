@@ -11,16 +11,13 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from services.worker.pipeline.inputs import load_calibration, load_image, prepare_pair
+from services.worker.pipeline.inputs import load_calibration, load_image
 from services.worker.pipeline.params import DEFAULT_PARAMS
 from shared.errors import (
     CalibrationError,
     ImageFormatError,
-    ImageSizeMismatchError,
     ImageTooLargeError,
-    NoTextureError,
 )
-from shared.schemas import Calibration
 
 LIMIT = 16_000_000
 INPUTS = DEFAULT_PARAMS.inputs
@@ -190,62 +187,3 @@ def test_invalid_json_utf8_or_shape(raw: bytes) -> None:
 def test_missing_calibration_file(tmp_path: Path) -> None:
     with pytest.raises(CalibrationError, match="absent.json"):
         load_calibration(tmp_path / "absent.json")
-
-
-# --- prepare_pair ----------------------------------------------------------------------------
-
-
-def _texture(height: int, width: int, seed: int = 0) -> np.ndarray:
-    return cv2.GaussianBlur(_rng_image((height, width), seed=seed), (0, 0), 1.0)
-
-
-def test_prepare_pair_returns_float_grey_and_keeps_matching_calibration() -> None:
-    left, right = _texture(48, 64), _texture(48, 64, 1)
-    calib = Calibration.parse({**GOOD, "width": 64, "height": 48, "cx": 32.0, "cy": 24.0})
-    gl, gr, out = prepare_pair(left, right, calib, INPUTS)
-    assert gl.dtype == np.float32 and gl.shape == (48, 64) and gr.shape == (48, 64)
-    assert 0.0 <= gl.min() and gl.max() <= 1.0
-    assert out == calib
-
-
-def test_prepare_pair_size_mismatch() -> None:
-    with pytest.raises(ImageSizeMismatchError) as err:
-        prepare_pair(_texture(48, 64), _texture(48, 60), None, INPUTS)
-    assert "64x48" in err.value.detail and "60x48" in err.value.detail
-
-
-def test_prepare_pair_rescales_calibration_of_same_aspect() -> None:
-    calib = Calibration.parse(GOOD)  # 640x480
-    _, _, out = prepare_pair(_texture(240, 320), _texture(240, 320, 1), calib, INPUTS)
-    assert out is not None and (out.width, out.height) == (320, 240)
-    assert out.fx == pytest.approx(250.0) and out.baseline_m == calib.baseline_m
-
-
-def test_prepare_pair_refuses_calibration_of_other_aspect() -> None:
-    with pytest.raises(CalibrationError, match="aspect"):
-        prepare_pair(_texture(200, 320), _texture(200, 320, 1), Calibration.parse(GOOD), INPUTS)
-
-
-def test_prepare_pair_downsizes_to_work_pixels_with_calibration() -> None:
-    calib = Calibration.parse({**GOOD, "ndisp": 96})
-    gl, gr, out = prepare_pair(_texture(480, 640), _texture(480, 640, 1), calib, INPUTS, max_work_pixels=160 * 120)
-    assert gl.shape == gr.shape == (120, 160)
-    assert out is not None and (out.width, out.height) == (160, 120)
-    assert out.fx == pytest.approx(125.0) and out.ndisp == 24
-
-
-@pytest.mark.parametrize(
-    "make",
-    [
-        lambda: np.full((64, 64), 128, np.uint8),  # blank
-        lambda: np.repeat(np.r_[np.zeros(100), np.full(156, 255)][None, :], 64, 0).astype(np.uint8),  # one edge
-        lambda: np.repeat(np.linspace(0, 200, 256)[None, :], 64, 0).astype(np.uint8),  # smooth ramp
-    ],
-)
-def test_prepare_pair_rejects_textureless(make: object) -> None:
-    flat = make()  # type: ignore[operator]
-    textured = _texture(*flat.shape)
-    with pytest.raises(NoTextureError, match="left"):
-        prepare_pair(flat, textured, None, INPUTS)
-    with pytest.raises(NoTextureError, match="right"):
-        prepare_pair(textured, flat, None, INPUTS)

@@ -17,7 +17,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from services.worker.pipeline import completion, export, inputs, printable, report, stereo
+from services.worker.pipeline import completion, export, printable, report, stereo
 from services.worker.pipeline.learned.runtime import LearnedConfig
 from services.worker.pipeline.params import DEFAULT_PARAMS, PipelineParams
 from services.worker.pipeline.progress import CancelFn, ProgressFn, never_cancel, no_progress
@@ -134,7 +134,7 @@ def reconstruct(job: RunInput, ctx: RunContext) -> MetricsReport:
     with _stage(ctx, clock, "inputs"):
         h0, w0 = job.left.shape[:2]
         calib = job.calibration or STUDY_CALIBRATION.rescaled(w0, h0)
-        grey_l, grey_r, prepared = inputs.prepare_pair(
+        grey_l, grey_r, prepared = stereo.prepare_pair(
             job.left, job.right, calib, params.inputs, max_work_pixels=ctx.max_work_pixels
         )
         work_calib = prepared or calib

@@ -1,11 +1,13 @@
 """Stage 2 — stereo: the matcher's input preparation, its search range and the default matcher.
 
-Owns :func:`match_pair` and what the default method runs: the search range
+Owns :func:`prepare_pair` (a decoded pair checked, turned grey, brought to the working size and
+checked for texture), :func:`match_pair` and what the default method runs: the search range
 (:func:`disparity_search_range`, :func:`estimate_search_range`) and ``sgbm-refined`` — ours,
 on OpenCV's semi-global block matching: the calibrated search range, a small block with weaker
 penalties, the left border padded so it is matched at all, a full left-right consistency check
-against a right-view match, and background filling of short occlusion gaps.  Every other
-method (the study's ``sgbm`` and ``sgbm-wls``, the learned matchers) is dispatched to
+against a right-view match, and background filling of short occlusion gaps (the filters are
+the geometry leaf's, :mod:`~services.worker.pipeline.geometry.image`).  Every other method
+(the study's ``sgbm`` and ``sgbm-wls``, the learned matchers) is dispatched to
 :mod:`services.worker.pipeline.stereo_alternatives`, which the default job never enters.
 Disparity convention: ``(H, W)`` float32 pixels, left ``(u, v)`` ↔ right ``(u − d, v)``,
 NaN = invalid (as the study, d ≤ 0 is invalid).
@@ -26,10 +28,11 @@ from services.worker.pipeline.geometry.image import (
     left_right_consistency,
     lr_disagreement,
     masked_median,
+    to_grey,
 )
 from services.worker.pipeline.learned.runtime import LearnedConfig
-from services.worker.pipeline.params import LearnedParams, StereoParams
-from shared.errors import InputShapeError
+from services.worker.pipeline.params import InputParams, LearnedParams, StereoParams
+from shared.errors import CalibrationError, ImageSizeMismatchError, InputShapeError, NoTextureError
 from shared.schemas import Calibration, StereoMethod
 
 Float32Array = npt.NDArray[np.float32]
@@ -39,6 +42,107 @@ _DISPARITY_STEP = 16
 #: SGBM returns fixed-point disparities with 4 fractional bits.
 _FIXED_POINT = 16.0
 CLASSICAL_METHODS = frozenset({StereoMethod.sgbm, StereoMethod.sgbm_wls, StereoMethod.sgbm_refined})
+
+
+def prepare_pair(
+    left: npt.NDArray[Any],
+    right: npt.NDArray[Any],
+    calib: Calibration | None,
+    params: InputParams,
+    *,
+    max_work_pixels: int | None = None,
+) -> tuple[npt.NDArray[np.float32], npt.NDArray[np.float32], Calibration | None]:
+    """Check a decoded pair, convert it to grey and bring it to the working size.
+
+    Parameters
+    ----------
+    left, right : (H, W) or (H, W, 3) uint8, uint16 or float
+        The rectified pair as decoded (:func:`services.worker.prepare.load_image`).
+    calib : Calibration or None
+        Calibration of the pair; rescaled to the image size when it refers to another
+        resolution of the same aspect ratio, and again when the pair is downsized.
+    params : InputParams
+        ``min_texture_std`` and the gradient-texture thresholds.
+    max_work_pixels : int, optional
+        Downscale above this many pixels before matching (the deployment's
+        ``MARSPRINT_MAX_WORK_PIXELS``); None matches at the input size.
+
+    Returns
+    -------
+    left, right : (h, w) float32
+        Grey levels in [0, 1] at the working size (h·w ≤ ``max_work_pixels``).
+    calib : Calibration or None
+        The calibration at (w, h).
+
+    Raises
+    ------
+    ImageSizeMismatchError
+        Left and right differ in size.
+    CalibrationError
+        The calibration's aspect ratio differs from the images'.
+    NoTextureError
+        An image is nearly uniform or has almost no gradient to match.
+    """
+    for img, label in ((left, "left"), (right, "right")):
+        if not isinstance(img, np.ndarray) or img.ndim not in (2, 3):
+            check_shape(img, ("H", "W"), label)
+    if left.shape[:2] != right.shape[:2]:
+        (hl, wl), (hr, wr) = left.shape[:2], right.shape[:2]
+        raise ImageSizeMismatchError(
+            f"left image is {wl}x{hl} but right image is {wr}x{hr}; a rectified pair has equal sizes",
+            left=(wl, hl),
+            right=(wr, hr),
+        )
+    grey_l, grey_r = to_grey(left), to_grey(right)
+    height, width = grey_l.shape
+    if calib is not None and (calib.width, calib.height) != (width, height):
+        calib = _calibration_for_size(calib, width, height)
+    if max_work_pixels is not None and width * height > max_work_pixels:
+        import cv2
+
+        scale = math.sqrt(max_work_pixels / (width * height))
+        size = (max(1, int(width * scale)), max(1, int(height * scale)))
+        grey_l = np.asarray(cv2.resize(grey_l, size, interpolation=cv2.INTER_AREA), dtype=np.float32)
+        grey_r = np.asarray(cv2.resize(grey_r, size, interpolation=cv2.INTER_AREA), dtype=np.float32)
+        if calib is not None:
+            calib = calib.rescaled(*size)
+    for grey, label in ((grey_l, "left"), (grey_r, "right")):
+        _check_texture(grey, label, params)
+    return grey_l, grey_r, calib
+
+
+def _calibration_for_size(calib: Calibration, width: int, height: int) -> Calibration:
+    sx, sy = width / calib.width, height / calib.height
+    if abs(sx / sy - 1.0) > 0.01:
+        raise CalibrationError(
+            f"calibration is for {calib.width}x{calib.height} but the images are {width}x{height}: "
+            "the aspect ratios differ, so it belongs to another camera or crop",
+            calibration_size=(calib.width, calib.height),
+            image_size=(width, height),
+        )
+    return calib.rescaled(width, height)
+
+
+def _check_texture(grey: npt.NDArray[np.float32], label: str, params: InputParams) -> None:
+    std = float(grey.std())
+    if std < params.min_texture_std:
+        raise NoTextureError(
+            f"{label} image is nearly uniform (grey std {std * 255:.2f} of 255 levels); nothing to match",
+            image=label,
+            grey_std=std,
+        )
+    # Largest of the horizontal and vertical neighbour differences, per pixel.
+    grad = np.zeros_like(grey)
+    np.maximum(grad[:, 1:], np.abs(np.diff(grey, axis=1)), out=grad[:, 1:])
+    np.maximum(grad[1:, :], np.abs(np.diff(grey, axis=0)), out=grad[1:, :])
+    textured = float((grad > params.gradient_threshold).mean())
+    if textured < params.min_gradient_fraction:
+        raise NoTextureError(
+            f"{label} image has almost no texture: {textured:.2%} of pixels have a visible gradient "
+            f"(need {params.min_gradient_fraction:.0%})",
+            image=label,
+            textured_fraction=textured,
+        )
 
 
 def disparity_search_range(
@@ -155,7 +259,7 @@ def match_pair(
     Parameters
     ----------
     left, right : (H, W) float32
-        Rectified grey images in [0, 1] (as :func:`~services.worker.pipeline.inputs.prepare_pair`
+        Rectified grey images in [0, 1] (as :func:`prepare_pair`
         returns them).
     method : StereoMethod
         Matcher.

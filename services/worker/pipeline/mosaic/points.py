@@ -12,7 +12,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from services.worker.pipeline import completion, inputs, stereo
+from services.worker.pipeline import completion, stereo
 from services.worker.pipeline.geometry.dem import FramePoints
 from services.worker.pipeline.mosaic.frames import CAMERA_FRAME, camera_to_rover_enu, rover_frame_name
 from services.worker.pipeline.params import PipelineParams
@@ -85,7 +85,7 @@ def pair_points(job: RunInput, ctx: RunContext, *, pair_id: str) -> FramePoints:
     _begin(ctx, "inputs")
     h0, w0 = left.shape[:2]
     assumed = calib is None
-    grey_l, grey_r, prepared = inputs.prepare_pair(
+    grey_l, grey_r, prepared = stereo.prepare_pair(
         left, right, calib or STUDY_CALIBRATION.rescaled(w0, h0), params.inputs, max_work_pixels=ctx.max_work_pixels
     )
     work = prepared or STUDY_CALIBRATION.rescaled(*grey_l.shape[::-1])
