@@ -29,12 +29,11 @@ from typing import Any
 import numpy as np
 
 from benchmarks.common import downsample, write_results
-from services.worker.pipeline.inputs import load_image
 from services.worker.pipeline.metrics.stereo import middlebury_metrics
 from services.worker.pipeline.params import DEFAULT_PARAMS, StereoParams
 from services.worker.pipeline.pfm import read_pfm
 from services.worker.pipeline.stereo import CLASSICAL_METHODS, compute_disparity, prepare_pair
-from services.worker.prepare import learned_config
+from services.worker.prepare import learned_config, load_image
 from shared.config import get_settings
 from shared.errors import MissingWeightsError
 from shared.schemas import Calibration, StereoMethod

@@ -30,11 +30,11 @@ import numpy as np
 from services.worker.pipeline.camera.model import CameraModel
 from services.worker.pipeline.camera.parsers import load_camera_model
 from services.worker.pipeline.geometry.image import to_grey
-from services.worker.pipeline.inputs import load_image
 from services.worker.pipeline.params import DEFAULT_PARAMS, StereoParams
 from services.worker.pipeline.rectify import RectifiedPair, rectify_pair
 from services.worker.pipeline.rectify.features import vertical_residuals
 from services.worker.pipeline.stereo import compute_disparity
+from services.worker.prepare import load_image
 from shared.schemas import StereoMethod
 
 DEFAULT_DATA = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "curiosity"

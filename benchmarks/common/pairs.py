@@ -140,7 +140,7 @@ def load_raw(pair: Pair) -> tuple[np.ndarray, np.ndarray]:
     if pair.scene is not None:
         return pair.scene.left, pair.scene.right
     from benchmarks.rectification import _find
-    from services.worker.pipeline.inputs import load_image
+    from services.worker.prepare import load_image
 
     assert pair.folder is not None
     limit = 40_000_000

@@ -226,9 +226,8 @@ def _run_pipeline(
     hooks.progress("inputs", 0.0)
     if task.kind is JobKind.dem and inputs.dem is not None:
         from services.worker.pipeline import dem_job
-        from services.worker.pipeline.inputs import load_dem
 
-        dem = load_dem(store.fetch(job_id, inputs.dem, tmp / inputs.dem), max_pixels=settings.max_image_pixels)
+        dem = prepare.load_dem(store.fetch(job_id, inputs.dem, tmp / inputs.dem), max_pixels=settings.max_image_pixels)
         return dem_job.print_dem_job(dem, ctx, source={"kind": "dem upload"})
     if inputs.left is None or inputs.right is None:
         raise InputError("upload job without a stored pair")

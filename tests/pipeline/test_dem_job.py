@@ -8,7 +8,8 @@ import numpy as np
 import pytest
 import trimesh
 
-from services.worker.pipeline import dem_job, inputs
+from services.worker import prepare
+from services.worker.pipeline import dem_job
 from services.worker.pipeline.export import load_mesh
 from services.worker.pipeline.geometry.dem import Dem
 from services.worker.pipeline.run import RunContext
@@ -67,7 +68,7 @@ def test_a_dem_job_writes_the_print_its_files_and_a_report_with_sigma(tmp_path):
     assert "sigma" in (tmp_path / "uncertainty.ply").read_bytes()[:600].decode("ascii", "replace")
     model = __import__("zipfile").ZipFile(tmp_path / "printable.3mf").read("3D/3dmodel.model").decode()
     assert 'name="marsprint:sigma_mm_mean"' in model and 'name="marsprint:sigma_mm_p95"' in model
-    back = inputs.load_dem(tmp_path / "dem.tif", max_pixels=10**6)
+    back = prepare.load_dem(tmp_path / "dem.tif", max_pixels=10**6)
     assert back.measured.sum() == _fused_like_dem().measured.sum()
 
 

@@ -9,7 +9,8 @@ import pytest
 import rasterio
 from rasterio.transform import Affine
 
-from services.worker.pipeline import export, inputs
+from services.worker import prepare
+from services.worker.pipeline import export
 from services.worker.pipeline.demfiles import BANDS, NO_SIGMA_RGB, NODATA, RAMP_MAX_MM, sigma_colors, sigma_summary
 from services.worker.pipeline.geometry.dem import Dem
 from services.worker.pipeline.types import Mesh
@@ -62,7 +63,7 @@ def test_dem_tif_round_trips_every_grid_the_origin_and_the_frame(tmp_path):
         assert src.xy(src.height - 1, 0) == pytest.approx((12.5, -7.25))
         top_row = src.read(1, masked=True)[0]
     assert np.ma.filled(top_row, np.nan) == pytest.approx(dem.height[-1], nan_ok=True, rel=1e-6)
-    back = inputs.load_dem(tmp_path / "dem.tif", max_pixels=LIMIT)
+    back = prepare.load_dem(tmp_path / "dem.tif", max_pixels=LIMIT)
     assert back.frame == dem.frame and back.cell_m == pytest.approx(0.1)
     assert back.origin == pytest.approx(dem.origin)
     assert np.allclose(back.height, dem.height, equal_nan=True, rtol=1e-6)
@@ -75,7 +76,7 @@ def test_an_orbital_one_band_dtm_reads_as_measured_metres(tmp_path):
     heights[:5, :5] = -3.4e38  # the DTM's nodata
     path = _write(tmp_path / "dtm.tif", heights, crs=MARS_EQC, transform=from_origin(1000.0, 5000.0, 2.0, 2.0),
                   nodata=-3.4e38)  # fmt: skip
-    dem = inputs.load_dem(path, max_pixels=LIMIT)
+    dem = prepare.load_dem(path, max_pixels=LIMIT)
     assert dem.cell_m == 2.0 and dem.frame == MARS_EQC
     assert dem.origin == pytest.approx([1001.0, 5000.0 - 50 * 2.0 + 1.0])
     assert np.isnan(dem.height[-5:, :5]).all()  # the file's first rows are the DEM's last (north)
@@ -104,7 +105,7 @@ def test_what_is_not_a_dem_is_refused_with_its_code(tmp_path):
     ]  # fmt: skip
     for path, error, code in cases:
         with pytest.raises(error) as err:
-            inputs.load_dem(path, max_pixels=LIMIT)
+            prepare.load_dem(path, max_pixels=LIMIT)
         assert err.value.code == code, path.name
         assert path.name in err.value.detail
     png = tmp_path / "dem.png"
@@ -112,9 +113,9 @@ def test_what_is_not_a_dem_is_refused_with_its_code(tmp_path):
 
     Image.fromarray(np.zeros((8, 8), np.uint8)).save(png)
     with pytest.raises(DemError, match="not a GeoTIFF"):
-        inputs.load_dem(png, max_pixels=LIMIT)
+        prepare.load_dem(png, max_pixels=LIMIT)
     with pytest.raises(DemTooLargeError) as err:
-        inputs.load_dem(_write(tmp_path / "big.tif", grid, **ok), max_pixels=399)
+        prepare.load_dem(_write(tmp_path / "big.tif", grid, **ok), max_pixels=399)
     assert err.value.code == "dem_too_large"
 
 

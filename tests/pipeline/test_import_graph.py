@@ -35,7 +35,6 @@ FORBIDDEN = (
 )
 #: Stage modules and packages (numpy in, numpy out), named relative to the pipeline.
 STAGES = (
-    "inputs",
     "camera",
     "rectify",
     "stereo",

@@ -13,9 +13,9 @@ import numpy.typing as npt
 from services.worker.cli.common import load_float_map, output_dir, stderr_progress, write_json
 from services.worker.pipeline import export
 from services.worker.pipeline.completion import complete_surface
-from services.worker.pipeline.inputs import load_calibration
 from services.worker.pipeline.metrics.completion import completion_metrics, topology_metrics
 from services.worker.pipeline.params import DEFAULT_PARAMS
+from services.worker.prepare import load_calibration
 from shared.schemas import CompletionMethod
 
 

@@ -18,11 +18,11 @@ import numpy.typing as npt
 from services.worker.cli.common import load_float_map, output_dir, stderr_progress, write_json
 from services.worker.cli.options import add_learned_options, learned_from_args
 from services.worker.pipeline.export import write_disparity_png
-from services.worker.pipeline.inputs import load_calibration, load_image
 from services.worker.pipeline.metrics.stereo import middlebury_metrics, stereo_proxy_metrics
 from services.worker.pipeline.params import DEFAULT_PARAMS
 from services.worker.pipeline.pfm import read_pfm
 from services.worker.pipeline.stereo import disparity_search_range, match_pair, prepare_pair
+from services.worker.prepare import load_calibration, load_image
 from shared.config import get_settings
 from shared.errors import ImageFormatError, InputShapeError
 from shared.schemas import StereoMethod

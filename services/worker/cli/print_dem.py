@@ -27,14 +27,14 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
 
 def _run(args: argparse.Namespace) -> int:
     from services.worker import prepare
-    from services.worker.pipeline import dem_job, inputs
+    from services.worker.pipeline import dem_job
 
     settings = get_settings()
     options = options_from_args(args)
     out = output_dir(args.out)
     progress = stderr_progress()
     progress("reading DEM", 0.0)
-    dem = inputs.load_dem(args.dem, max_pixels=settings.max_image_pixels)
+    dem = prepare.load_dem(args.dem, max_pixels=settings.max_image_pixels)
     ctx = prepare.run_context(settings, options, out, progress=progress)
     report = dem_job.print_dem_job(dem, ctx, source={"dem_file": args.dem.name})
     print_summary(report, out)

@@ -51,10 +51,10 @@ def _save_png(path: Path, img: np.ndarray) -> None:
 
 def _run(args: argparse.Namespace) -> int:
     from services.worker.pipeline.camera.parsers import load_camera_model
-    from services.worker.pipeline.inputs import load_image
     from services.worker.pipeline.params import DEFAULT_PARAMS
     from services.worker.pipeline.rectify import rectify_pair
     from services.worker.pipeline.rectify.features import vertical_residuals
+    from services.worker.prepare import load_image
 
     if (args.width is None) != (args.height is None):
         raise InputError("--width and --height go together")

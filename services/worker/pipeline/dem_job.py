@@ -1,7 +1,7 @@
 """A DEM job: ``print_dem_job(dem, ctx)`` prints a DEM and writes every file and the report.
 
 The DEM comes fused from many stereo pairs (:mod:`services.worker.pipeline.mosaic`) or uploaded
-(:func:`~services.worker.pipeline.inputs.load_dem`).  Like :func:`~services.worker.pipeline.run.reconstruct`,
+(:func:`services.worker.prepare.load_dem`).  Like :func:`~services.worker.pipeline.run.reconstruct`,
 this module owns stage order, progress, cancellation at stage boundaries and timing (with
 ``run``'s stage helper and clock); the print is :func:`~services.worker.pipeline.printable.print_dem`,
 the files :func:`~services.worker.pipeline.demfiles.write_dem_artifacts`, the report

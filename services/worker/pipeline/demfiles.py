@@ -3,7 +3,7 @@
 Owns :func:`write_dem_artifacts` (a DEM print's files), :func:`write_dem_geotiff` (four float32
 bands: height m, sigma m, sample count, measured flag; nodata outside the data; the frame named
 in the file's tags and, where it is a CRS, as its CRS), :func:`read_dem_geotiff` (the checks
-behind :func:`~services.worker.pipeline.inputs.load_dem`: what is not a DEM is refused with a
+behind :func:`services.worker.prepare.load_dem`: what is not a DEM is refused with a
 typed error), :func:`sigma_colors` and :func:`sigma_summary` (the printable mesh's per-vertex σ
 as colours and as 3MF / OBJ metadata).  rasterio is imported
 on first use: only DEM jobs need GDAL.

@@ -12,7 +12,7 @@ import rasterio
 import trimesh
 from rasterio.transform import Affine
 
-from services.worker.pipeline import inputs
+from services.worker import prepare
 
 ROOT = Path(__file__).resolve().parents[3]
 
@@ -62,7 +62,7 @@ def test_print_dem_cuts_the_region_and_writes_every_file(tmp_path: Path) -> None
     assert stl.is_watertight and stl.volume > 0
     # The crater (8 m deep rim to floor, 80 mm for 80 m): relief of about 8 mm over the 3 mm base.
     assert 9.0 < printed["bbox_mm"][2] < 12.0
-    again = inputs.load_dem(out / "dem.tif", max_pixels=10**7)
+    again = prepare.load_dem(out / "dem.tif", max_pixels=10**7)
     assert again.frame == "IAU_2015:49910" and again.cell_m == 1.0
 
 
