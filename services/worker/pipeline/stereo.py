@@ -1,4 +1,4 @@
-"""Stage 2 — stereo: the matcher's input preparation, its search range and the default matcher.
+"""Stages 1–2 — stereo: the matcher's input preparation, its search range and the default matcher.
 
 Owns :func:`prepare_pair` (a decoded pair checked, turned grey, brought to the working size and
 checked for texture), :func:`match_pair` and what the default method runs: the search range
