@@ -1,9 +1,8 @@
 from __future__ import annotations
 
-import sys
-import types
 from collections.abc import Callable
 
+import cv2
 import numpy as np
 import pytest
 from scipy import ndimage
@@ -11,18 +10,12 @@ from scipy import ndimage
 from services.worker.pipeline.geometry.image import to_grey
 from services.worker.pipeline.metrics.stereo import middlebury_metrics
 from services.worker.pipeline.params import DEFAULT_PARAMS
-from services.worker.pipeline.stereo import (
-    compute_disparity,
-    disparity_search_range,
-    fill_small_gaps,
-    left_right_consistency,
-    masked_median,
-    match_pair,
-)
-from shared.errors import InputShapeError
+from services.worker.pipeline.stereo import compute_disparity, disparity_search_range, prepare_pair
+from shared.errors import CalibrationError, ImageSizeMismatchError, InputShapeError, NoTextureError
 from shared.schemas import Calibration, StereoMethod
 
 PARAMS = DEFAULT_PARAMS.stereo
+INPUTS = DEFAULT_PARAMS.inputs
 CLASSICAL = [StereoMethod.sgbm, StereoMethod.sgbm_wls, StereoMethod.sgbm_refined]
 
 
@@ -166,81 +159,61 @@ def test_search_range_is_capped_by_width() -> None:
         disparity_search_range(16, PARAMS)
 
 
-# --- learned methods are dispatched, not implemented here -----------------------------------
+# --- input preparation ---------------------------------------------------------------------
 
 
-def test_learned_methods_are_dispatched_with_their_configuration(monkeypatch: pytest.MonkeyPatch) -> None:
-    from services.worker.pipeline.learned.runtime import LearnedConfig, LearnedRun
-    from services.worker.pipeline.params import LearnedParams
-
-    calls: list[tuple[StereoMethod, int | None, LearnedConfig, LearnedParams]] = []
-
-    def infer_learned(
-        left: np.ndarray,
-        right: np.ndarray,
-        method: StereoMethod,
-        config: LearnedConfig,
-        *,
-        max_disparity: int | None,
-        iters: int | None,
-        params: LearnedParams,
-    ) -> LearnedRun:
-        calls.append((method, max_disparity, config, params))
-        out = np.full(left.shape, 5.0, np.float32)
-        out[0, 0] = -1.0
-        return LearnedRun(out, {"method": str(method), "device": "cpu", "seconds": 0.0})
-
-    fake = types.ModuleType("services.worker.pipeline.learned")
-    fake.infer_learned = infer_learned  # type: ignore[attr-defined]
-    monkeypatch.setitem(sys.modules, "services.worker.pipeline.learned", fake)
-    img = np.random.default_rng(0).random((30, 40)).astype(np.float32)
-    disp = compute_disparity(img, img, StereoMethod.raft, PARAMS)
-    assert calls[-1][:2] == (StereoMethod.raft, None)
-    assert np.isnan(disp[0, 0]) and np.all(disp.ravel()[1:] == 5.0)
-    config, tiles = LearnedConfig(device="cpu"), LearnedParams(tile_overlap_rows=8)
-    match = match_pair(img, img, StereoMethod.psmnet, PARAMS, max_disparity=20, learned=config, learned_params=tiles)
-    assert calls[-1] == (StereoMethod.psmnet, 32, config, tiles)
-    assert match.learned_info == {"method": "psmnet", "device": "cpu", "seconds": 0.0}
-    assert match_pair(img, img, StereoMethod.sgbm, PARAMS).learned_info is None
+def _texture(height: int, width: int, seed: int = 0) -> np.ndarray:
+    noise = np.random.default_rng(seed).integers(0, 256, size=(height, width), dtype=np.int64).astype(np.uint8)
+    return cv2.GaussianBlur(noise, (0, 0), 1.0)
 
 
-# --- helpers on hand-made arrays ------------------------------------------------------------
+def test_prepare_pair_returns_float_grey_and_keeps_matching_calibration() -> None:
+    left, right = _texture(48, 64), _texture(48, 64, 1)
+    calib = _calib(width=64, height=48, cx=32.0, cy=24.0)
+    gl, gr, out = prepare_pair(left, right, calib, INPUTS)
+    assert gl.dtype == np.float32 and gl.shape == (48, 64) and gr.shape == (48, 64)
+    assert 0.0 <= gl.min() and gl.max() <= 1.0
+    assert out == calib
 
 
-def test_left_right_consistency() -> None:
-    nan = np.nan
-    d_left = np.array([[nan, 1.0, 2.0, 1.0, 5.0]])
-    # right pixel u matches left u + d_R
-    d_right = np.array([[1.0, 1.5, 4.0, 9.0, nan]])
-    ok = left_right_consistency(d_left, d_right, tolerance=1.0)
-    # u=1 → right 0 (1.0 ✓); u=2 → right 0 (1.0, |2−1| ≤ 1 ✓); u=3 → right 2 (4.0 ✗); u=4 → right −1 (outside ✗)
-    assert ok.tolist() == [[False, True, True, False, False]]
+def test_prepare_pair_size_mismatch() -> None:
+    with pytest.raises(ImageSizeMismatchError) as err:
+        prepare_pair(_texture(48, 64), _texture(48, 60), None, INPUTS)
+    assert "64x48" in err.value.detail and "60x48" in err.value.detail
 
 
-def test_fill_small_gaps_uses_the_background_and_leaves_borders() -> None:
-    nan = np.nan
-    d = np.array(
-        [
-            [nan, 5.0, nan, nan, 3.0, nan, nan, nan, 4.0],
-            [9.0, nan, nan, nan, nan, nan, nan, nan, 2.0],
-        ],
-        dtype=np.float32,
-    )
-    out = fill_small_gaps(d, max_gap=3)
-    assert np.isnan(out[0, 0])  # touches the border
-    assert out[0, 2:4].tolist() == [3.0, 3.0]  # the smaller end wins
-    assert out[0, 5:8].tolist() == [3.0, 3.0, 3.0]
-    assert np.isnan(out[1, 1:8]).all()  # 7 px > max_gap
-    assert np.isnan(d[0, 2])  # input untouched
+def test_prepare_pair_rescales_calibration_of_same_aspect() -> None:
+    calib = _calib()  # 640x480
+    _, _, out = prepare_pair(_texture(240, 320), _texture(240, 320, 1), calib, INPUTS)
+    assert out is not None and (out.width, out.height) == (320, 240)
+    assert out.fx == pytest.approx(250.0) and out.baseline_m == calib.baseline_m
 
 
-def test_masked_median_removes_outliers_and_keeps_invalid() -> None:
-    d = np.full((9, 9), 10.0, np.float32)
-    d[4, 4] = 30.0  # an isolated spike
-    d[:, :2] = np.nan
-    out = masked_median(d, 5)
-    assert out[4, 4] == 10.0
-    assert np.isnan(out[:, :2]).all() and np.isfinite(out[:, 2:]).all()
-    # next to the invalid band the placeholder is the row's nearest value, not a zero
-    assert (out[:, 2] == 10.0).all()
-    assert np.isnan(masked_median(np.full((4, 4), np.nan, np.float32), 3)).all()
+def test_prepare_pair_refuses_calibration_of_other_aspect() -> None:
+    with pytest.raises(CalibrationError, match="aspect"):
+        prepare_pair(_texture(200, 320), _texture(200, 320, 1), _calib(), INPUTS)
+
+
+def test_prepare_pair_downsizes_to_work_pixels_with_calibration() -> None:
+    calib = _calib(ndisp=96)
+    gl, gr, out = prepare_pair(_texture(480, 640), _texture(480, 640, 1), calib, INPUTS, max_work_pixels=160 * 120)
+    assert gl.shape == gr.shape == (120, 160)
+    assert out is not None and (out.width, out.height) == (160, 120)
+    assert out.fx == pytest.approx(125.0) and out.ndisp == 24
+
+
+@pytest.mark.parametrize(
+    "make",
+    [
+        lambda: np.full((64, 64), 128, np.uint8),  # blank
+        lambda: np.repeat(np.r_[np.zeros(100), np.full(156, 255)][None, :], 64, 0).astype(np.uint8),  # one edge
+        lambda: np.repeat(np.linspace(0, 200, 256)[None, :], 64, 0).astype(np.uint8),  # smooth ramp
+    ],
+)
+def test_prepare_pair_rejects_textureless(make: object) -> None:
+    flat = make()  # type: ignore[operator]
+    textured = _texture(*flat.shape)
+    with pytest.raises(NoTextureError, match="left"):
+        prepare_pair(flat, textured, None, INPUTS)
+    with pytest.raises(NoTextureError, match="right"):
+        prepare_pair(textured, flat, None, INPUTS)

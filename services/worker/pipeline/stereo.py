@@ -1,17 +1,14 @@
-"""Stage 2 — stereo: disparity from a rectified grey pair.
+"""Stages 1–2 — stereo: the matcher's input preparation, its search range and the default matcher.
 
-Classical matchers run OpenCV's semi-global block matching:
-
-* ``sgbm`` — the study's exact configuration (block 7, P1 = 8·3·b², P2 = 32·3·b² on
-  single-channel grey, uniqueness 10, speckle 150/2, disp12MaxDiff 1, preFilterCap 63,
-  ``MODE_SGBM_3WAY``).
-* ``sgbm-wls`` — the study's SGBM followed by ximgproc's WLS filter (right matcher,
-  λ = 8000, σ_color = 1.5).
-* ``sgbm-refined`` — ours: the calibrated search range, a small block with weaker
-  penalties, the left border padded so it is matched at all, a full left-right consistency
-  check against a right-view match, and background filling of short occlusion gaps.
-
-Learned matchers are dispatched to :mod:`services.worker.pipeline.learned`.
+Owns :func:`prepare_pair` (a decoded pair checked, turned grey, brought to the working size and
+checked for texture), :func:`match_pair` and what the default method runs: the search range
+(:func:`disparity_search_range`, :func:`estimate_search_range`) and ``sgbm-refined`` — ours,
+on OpenCV's semi-global block matching: the calibrated search range, a small block with weaker
+penalties, the left border padded so it is matched at all, a full left-right consistency check
+against a right-view match, and background filling of short occlusion gaps (the filters are
+the geometry leaf's, :mod:`~services.worker.pipeline.geometry.image`).  Every other method
+(the study's ``sgbm`` and ``sgbm-wls``, the learned matchers) is dispatched to
+:mod:`services.worker.pipeline.stereo_alternatives`, which the default job never enters.
 Disparity convention: ``(H, W)`` float32 pixels, left ``(u, v)`` ↔ right ``(u − d, v)``,
 NaN = invalid (as the study, d ≤ 0 is invalid).
 """
@@ -26,20 +23,126 @@ import numpy as np
 import numpy.typing as npt
 
 from services.worker.pipeline.checks import check_same_shape, check_shape
-from services.worker.pipeline.geometry.image import nearest_along_row, row_neighbours
+from services.worker.pipeline.geometry.image import (
+    fill_small_gaps,
+    left_right_consistency,
+    lr_disagreement,
+    masked_median,
+    to_grey,
+)
 from services.worker.pipeline.learned.runtime import LearnedConfig
-from services.worker.pipeline.params import LearnedParams, StereoParams
-from shared.errors import InputShapeError, StageError
+from services.worker.pipeline.params import InputParams, LearnedParams, StereoParams
+from shared.errors import CalibrationError, ImageSizeMismatchError, InputShapeError, NoTextureError
 from shared.schemas import Calibration, StereoMethod
 
 Float32Array = npt.NDArray[np.float32]
-BoolArray = npt.NDArray[np.bool_]
 
 #: OpenCV's SGBM works in whole multiples of 16 disparities.
 _DISPARITY_STEP = 16
 #: SGBM returns fixed-point disparities with 4 fractional bits.
 _FIXED_POINT = 16.0
 CLASSICAL_METHODS = frozenset({StereoMethod.sgbm, StereoMethod.sgbm_wls, StereoMethod.sgbm_refined})
+
+
+def prepare_pair(
+    left: npt.NDArray[Any],
+    right: npt.NDArray[Any],
+    calib: Calibration | None,
+    params: InputParams,
+    *,
+    max_work_pixels: int | None = None,
+) -> tuple[npt.NDArray[np.float32], npt.NDArray[np.float32], Calibration | None]:
+    """Check a decoded pair, convert it to grey and bring it to the working size.
+
+    Parameters
+    ----------
+    left, right : (H, W) or (H, W, 3) uint8, uint16 or float
+        The rectified pair as decoded (:func:`services.worker.prepare.load_image`).
+    calib : Calibration or None
+        Calibration of the pair; rescaled to the image size when it refers to another
+        resolution of the same aspect ratio, and again when the pair is downsized.
+    params : InputParams
+        ``min_texture_std`` and the gradient-texture thresholds.
+    max_work_pixels : int, optional
+        Downscale above this many pixels before matching (the deployment's
+        ``MARSPRINT_MAX_WORK_PIXELS``); None matches at the input size.
+
+    Returns
+    -------
+    left, right : (h, w) float32
+        Grey levels in [0, 1] at the working size (h·w ≤ ``max_work_pixels``).
+    calib : Calibration or None
+        The calibration at (w, h).
+
+    Raises
+    ------
+    ImageSizeMismatchError
+        Left and right differ in size.
+    CalibrationError
+        The calibration's aspect ratio differs from the images'.
+    NoTextureError
+        An image is nearly uniform or has almost no gradient to match.
+    """
+    for img, label in ((left, "left"), (right, "right")):
+        if not isinstance(img, np.ndarray) or img.ndim not in (2, 3):
+            check_shape(img, ("H", "W"), label)
+    if left.shape[:2] != right.shape[:2]:
+        (hl, wl), (hr, wr) = left.shape[:2], right.shape[:2]
+        raise ImageSizeMismatchError(
+            f"left image is {wl}x{hl} but right image is {wr}x{hr}; a rectified pair has equal sizes",
+            left=(wl, hl),
+            right=(wr, hr),
+        )
+    grey_l, grey_r = to_grey(left), to_grey(right)
+    height, width = grey_l.shape
+    if calib is not None and (calib.width, calib.height) != (width, height):
+        calib = _calibration_for_size(calib, width, height)
+    if max_work_pixels is not None and width * height > max_work_pixels:
+        import cv2
+
+        scale = math.sqrt(max_work_pixels / (width * height))
+        size = (max(1, int(width * scale)), max(1, int(height * scale)))
+        grey_l = np.asarray(cv2.resize(grey_l, size, interpolation=cv2.INTER_AREA), dtype=np.float32)
+        grey_r = np.asarray(cv2.resize(grey_r, size, interpolation=cv2.INTER_AREA), dtype=np.float32)
+        if calib is not None:
+            calib = calib.rescaled(*size)
+    for grey, label in ((grey_l, "left"), (grey_r, "right")):
+        _check_texture(grey, label, params)
+    return grey_l, grey_r, calib
+
+
+def _calibration_for_size(calib: Calibration, width: int, height: int) -> Calibration:
+    sx, sy = width / calib.width, height / calib.height
+    if abs(sx / sy - 1.0) > 0.01:
+        raise CalibrationError(
+            f"calibration is for {calib.width}x{calib.height} but the images are {width}x{height}: "
+            "the aspect ratios differ, so it belongs to another camera or crop",
+            calibration_size=(calib.width, calib.height),
+            image_size=(width, height),
+        )
+    return calib.rescaled(width, height)
+
+
+def _check_texture(grey: npt.NDArray[np.float32], label: str, params: InputParams) -> None:
+    std = float(grey.std())
+    if std < params.min_texture_std:
+        raise NoTextureError(
+            f"{label} image is nearly uniform (grey std {std * 255:.2f} of 255 levels); nothing to match",
+            image=label,
+            grey_std=std,
+        )
+    # Largest of the horizontal and vertical neighbour differences, per pixel.
+    grad = np.zeros_like(grey)
+    np.maximum(grad[:, 1:], np.abs(np.diff(grey, axis=1)), out=grad[:, 1:])
+    np.maximum(grad[1:, :], np.abs(np.diff(grey, axis=0)), out=grad[1:, :])
+    textured = float((grad > params.gradient_threshold).mean())
+    if textured < params.min_gradient_fraction:
+        raise NoTextureError(
+            f"{label} image has almost no texture: {textured:.2%} of pixels have a visible gradient "
+            f"(need {params.min_gradient_fraction:.0%})",
+            image=label,
+            textured_fraction=textured,
+        )
 
 
 def disparity_search_range(
@@ -156,7 +259,7 @@ def match_pair(
     Parameters
     ----------
     left, right : (H, W) float32
-        Rectified grey images in [0, 1] (as :func:`~services.worker.pipeline.inputs.prepare_pair`
+        Rectified grey images in [0, 1] (as :func:`prepare_pair`
         returns them).
     method : StereoMethod
         Matcher.
@@ -193,31 +296,15 @@ def match_pair(
         # A depth range bounds the search only loosely (z_min = 5 cm is thousands of pixels):
         # measure the scene's own range on a coarse probe and search just beyond it.
         n_disp = estimate_search_range(left, right, params, n_disp)
-    if method not in CLASSICAL_METHODS:
-        from services.worker.pipeline.learned import infer_learned
-        from services.worker.pipeline.params import DEFAULT_PARAMS
+    if method is not StereoMethod.sgbm_refined:
+        from services.worker.pipeline import stereo_alternatives
 
-        run = infer_learned(
-            left,
-            right,
-            method,
-            learned or LearnedConfig(),
-            max_disparity=n_disp if bounded else None,
-            iters=iters,
-            params=learned_params or DEFAULT_PARAMS.learned,
-        )
-        disp = np.asarray(run.disparity)
-        check_shape(disp, left.shape, "disparity")
-        disp = _invalid_to_nan(disp.astype(np.float32))
-        return StereoMatch(disp, dict(run.info), _sigma(left, right, disp, params, None, with_sigma))
-    l8, r8 = _to_uint8(left), _to_uint8(right)
-    lr: Float32Array | None = None
-    if method is StereoMethod.sgbm:
-        disp = _invalid_to_nan(_fixed_to_float(_study_matcher(params, n_disp).compute(l8, r8)))
-    elif method is StereoMethod.sgbm_wls:
-        disp = _sgbm_wls(l8, r8, params, n_disp)
-    else:
-        disp, lr = _sgbm_refined(l8, r8, params, n_disp)
+        disp, info = stereo_alternatives.match_alternative(
+            left, right, method, params, n_disp, max_disparity=n_disp if bounded else None,
+            iters=iters, learned=learned, learned_params=learned_params,
+        )  # fmt: skip
+        return StereoMatch(disp, info, _sigma(left, right, disp, params, None, with_sigma))
+    disp, lr = _sgbm_refined(_to_uint8(left), _to_uint8(right), params, n_disp)
     return StereoMatch(disp, None, _sigma(left, right, disp, params, lr, with_sigma))
 
 
@@ -304,48 +391,6 @@ def _invalid_to_nan(disp: Float32Array) -> Float32Array:
     return disp
 
 
-def _study_matcher(params: StereoParams, n_disp: int) -> Any:
-    import cv2
-
-    b = params.block_size
-    # The study used OpenCV's three-channel formula (8·3·b²) although it matched single-channel
-    # grey; kept as is so "sgbm" reproduces its figures.
-    return cv2.StereoSGBM.create(
-        minDisparity=params.min_disparity,
-        numDisparities=n_disp,
-        blockSize=b,
-        P1=params.p1_factor * 3 * b * b,
-        P2=params.p2_factor * 3 * b * b,
-        disp12MaxDiff=params.disp12_max_diff,
-        uniquenessRatio=params.uniqueness_ratio,
-        speckleWindowSize=params.speckle_window,
-        speckleRange=params.speckle_range,
-        preFilterCap=params.prefilter_cap,
-        mode=cv2.STEREO_SGBM_MODE_SGBM_3WAY,
-    )
-
-
-def _sgbm_wls(l8: npt.NDArray[np.uint8], r8: npt.NDArray[np.uint8], params: StereoParams, n_disp: int) -> Float32Array:
-    import cv2
-
-    if not hasattr(cv2, "ximgproc"):
-        raise StageError("sgbm-wls needs OpenCV's ximgproc module (opencv-contrib-python-headless)", stage="stereo")
-    left_matcher = _study_matcher(params, n_disp)
-    right_matcher = cv2.ximgproc.createRightMatcher(left_matcher)
-    raw_left = left_matcher.compute(l8, r8)
-    raw_right = right_matcher.compute(r8, l8)
-    wls = cv2.ximgproc.createDisparityWLSFilter(left_matcher)
-    wls.setLambda(params.wls_lambda)
-    wls.setSigmaColor(params.wls_sigma_color)
-    filtered = wls.filter(raw_left, l8, disparity_map_right=raw_right)
-    disp = _fixed_to_float(filtered)
-    if params.wls_min_confidence > 0:
-        # The confidence map is 0..255; the threshold is given on 0..1.
-        confidence = wls.getConfidenceMap() / 255.0
-        disp[confidence < params.wls_min_confidence] = np.nan
-    return _invalid_to_nan(disp)
-
-
 def _refined_matcher(params: StereoParams, n_disp: int) -> Any:
     import cv2
 
@@ -396,103 +441,3 @@ def _sgbm_refined(
     if params.refined_median_size > 1:
         disp_left = masked_median(disp_left, params.refined_median_size)
     return disp_left, lr
-
-
-def masked_median(disparity: Float32Array, size: int) -> Float32Array:
-    """Median-filter the valid disparities, leaving the invalid ones invalid.
-
-    Parameters
-    ----------
-    disparity : (H, W) float32, pixels
-        NaN = invalid.
-    size : int
-        Window side, 3 or 5 (OpenCV's float median supports no larger).
-
-    Returns
-    -------
-    (H, W) float32
-        Invalid pixels are first given their row's nearest valid value so they do not pull
-        the median of their neighbours towards a placeholder, then masked again.
-    """
-    import cv2
-
-    check_shape(disparity, ("H", "W"), "disparity")
-    valid = np.isfinite(disparity)
-    if not valid.any():
-        return disparity.copy()
-    filled = np.nan_to_num(nearest_along_row(disparity, valid), nan=0.0).astype(np.float32)
-    smoothed = np.asarray(cv2.medianBlur(filled, size), dtype=np.float32)
-    out: Float32Array = np.where(valid, smoothed, np.float32(np.nan)).astype(np.float32)
-    return out
-
-
-def left_right_consistency(disp_left: Float32Array, disp_right: Float32Array, tolerance: float) -> BoolArray:
-    """Mark left-view disparities confirmed by the right view.
-
-    Parameters
-    ----------
-    disp_left : (H, W) float, pixels
-        Left-view disparity: left ``(u, v)`` ↔ right ``(u − d, v)``; NaN = invalid.
-    disp_right : (H, W) float, pixels
-        Right-view disparity: right ``(u, v)`` ↔ left ``(u + d, v)``; NaN = invalid.
-    tolerance : float
-        Largest accepted |d_L(u) − d_R(u − d_L(u))|, pixels.
-
-    Returns
-    -------
-    (H, W) bool
-        True where the left disparity is valid, lands inside the right image and agrees with
-        the right disparity found there (sampled at the nearest pixel).
-    """
-    check_shape(disp_left, ("H", "W"), "disp_left")
-    check_same_shape(disp_left, disp_right, ("disp_left", "disp_right"))
-    height, width = disp_left.shape
-    valid = np.isfinite(disp_left)
-    target = np.rint(np.arange(width)[None, :] - np.where(valid, disp_left, 0.0)).astype(np.int64)
-    inside = valid & (target >= 0) & (target < width)
-    back = disp_right[np.arange(height)[:, None], np.clip(target, 0, width - 1)]
-    with np.errstate(invalid="ignore"):
-        agree: BoolArray = inside & (np.abs(back - disp_left) <= tolerance)
-    return agree
-
-
-def lr_disagreement(disp_left: Float32Array, disp_right: Float32Array) -> Float32Array:
-    """Return |d_L(u) − d_R(u − d_L(u))|, (H, W) float32 pixels; NaN where either is unknown."""
-    check_same_shape(disp_left, disp_right, ("disp_left", "disp_right"))
-    height, width = disp_left.shape
-    target = np.rint(np.arange(width)[None, :] - np.nan_to_num(disp_left, nan=0.0)).astype(np.int64)
-    back = disp_right[np.arange(height)[:, None], np.clip(target, 0, width - 1)]
-    out: Float32Array = np.abs(back - disp_left).astype(np.float32)
-    out[(target < 0) | (target >= width)] = np.nan
-    return out
-
-
-def fill_small_gaps(disparity: Float32Array, max_gap: int) -> Float32Array:
-    """Fill short runs of invalid pixels along each row with the farther neighbour.
-
-    Parameters
-    ----------
-    disparity : (H, W) float32, pixels
-        NaN = invalid.
-    max_gap : int
-        Longest run (pixels) that is filled; runs touching the image border are left alone.
-
-    Returns
-    -------
-    (H, W) float32
-        A copy where each filled run takes the smaller (farther, background) of the two
-        disparities bounding it: after a left-right check the gaps are mostly occlusions,
-        which belong to the background surface.
-    """
-    check_shape(disparity, ("H", "W"), "disparity")
-    height, width = disparity.shape
-    valid = np.isfinite(disparity)
-    left_idx, right_idx = row_neighbours(valid)
-    bounded = (left_idx >= 0) & (right_idx < width)
-    rows = np.arange(height)[:, None]
-    left_val = disparity[rows, np.clip(left_idx, 0, width - 1)]
-    right_val = disparity[rows, np.clip(right_idx, 0, width - 1)]
-    fill = ~valid & bounded & (right_idx - left_idx - 1 <= max_gap)
-    out = disparity.copy()
-    out[fill] = np.minimum(left_val, right_val)[fill]
-    return out
