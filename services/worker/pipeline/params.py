@@ -246,6 +246,14 @@ class PrintParams(_Frozen):
         "1.1 mm at 320 cells over 120 mm), so strays, one-cell spurs and notches finer than a 0.4 mm nozzle's "
         "few wall lines go; 0 follows the measured cells exactly.",
     )
+    footprint_bay_radius_cells: int = Field(
+        6,
+        ge=1,
+        description="Footprint `measured`: unmeasured ground the outline's closing cut off from the outside is "
+        "given back when it holds a disc of 6 cells (2.25 mm at 320 cells over 120 mm, twice the closing's): the "
+        "closing bridges gaps, and a bay that wide behind a narrow mouth (a rock's range shadow at the data's "
+        "edge) would otherwise print as inferred fill; walls follow the bay instead (concave outlines print).",
+    )
     footprint_min_measured: float = Field(
         0.9,
         gt=0,

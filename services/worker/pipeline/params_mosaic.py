@@ -105,6 +105,35 @@ class MosaicParams(BaseModel):
         "rocks a print shows (a 30 cm rock is 3 mm on a 120 mm print of 12 m), and its σ is no longer "
         "honest on rocky ground.",
     )
+    relief_window_m: float = Field(
+        1.0,
+        gt=0,
+        description="A fused cell is compared with the median height of the 1 m square around it: twice the "
+        "largest near-field boulder (30–60 cm), so a rock's own cells never make up that median.",
+    )
+    relief_max_m: float = Field(
+        1.0,
+        gt=0,
+        description="A cell more than 1 m above or below that median is a cluster of mismatches, not terrain: "
+        "rocks stand about half as tall as they are wide, so nothing within a 1 m square rises 1 m out of it "
+        "(synthetic Navcam pairs: mismatched patches floating 2 m up).",
+    )
+    smooth_passes: int = Field(
+        2,
+        ge=0,
+        description="Passes of the σ-aware smoothing of the fused heights (3 × 3 binomial, inverse-variance and "
+        "range weighted): fused cells scatter by their σ from cell to cell, which the printed top's Laplacian "
+        "amplifies; two passes spread a cell over ~1.4 cells, below a rock's width on every DEM cell used; 0 keeps "
+        "the fused heights.",
+    )
+    smooth_range_k: float = Field(
+        4.0,
+        gt=0,
+        description="Neighbours differing by many combined σ are taken for real relief and barely averaged "
+        "(weight exp(−d²/(2·k²·(σ_p² + σ_q²))): 0.88 at 2σ, 0.14 at 8σ, 0.002 at 14σ), so rock edges (tens of "
+        "cm against σ of mm) stay sharp; k = 2 left the top as rough as unsmoothed on dev seeds (an iterated "
+        "narrow range kernel cuts noise into terraces).",
+    )
     overlap_min_samples: int = Field(
         2,
         description="A cell counts for the cross-pair disagreement when each of two pairs put ≥ 2 samples in it.",

@@ -12,6 +12,14 @@ Why each step is there:
   wrong samples (another view's mismatch, a ray past a rock's silhouette); samples farther than
   ``outlier_k``·σ from it are dropped and the rest averaged with 1/σ² weights.  A cell losing
   most of its weight that way has samples that disagree: it is left to the fill.
+* **Correlated samples.**  One pair's samples in a cell share matching windows: their spread
+  counts once per pair, not once per sample, in the cell's σ.
+* **Clusters of mismatches** standing out of the ground by more than a rock can
+  (:mod:`.relief`) are not measured and their samples leave the coarse levels.
+* **Coarse levels** measure cells the fine grid leaves empty; their σ grows with the distance
+  to the nearest sample, as a fill's does.
+* **Smoothing** (:mod:`.smooth`): measured heights averaged where neighbours agree within their
+  σ, so the print's top is not rougher than the ground; steps of many σ are kept.
 * **Measured** means a fused σ within the print tolerance at print scale.
 * **Cell size** from the print resolution (``cell_print_mm``), grown until cells hold enough
   samples (``min_cell_samples``), capped at ``max_cells``.
@@ -30,6 +38,8 @@ from services.worker.pipeline.geometry.dem import Dem, FramePoints
 from services.worker.pipeline.mosaic.fill import fill_holes
 from services.worker.pipeline.mosaic.frames import common_frame
 from services.worker.pipeline.mosaic.points import print_scale_mm_per_m
+from services.worker.pipeline.mosaic.relief import relief_outliers
+from services.worker.pipeline.mosaic.smooth import sigma_smooth
 from services.worker.pipeline.params_mosaic import MosaicParams
 from services.worker.pipeline.types import FloatArray, IntArray
 from shared.errors import InputError, NoValidDepthError
@@ -110,7 +120,12 @@ def choose_cell(points: FloatArray, scale_mm_per_m: float, params: MosaicParams)
 
 
 def cell_statistics(
-    cells: IntArray, heights: FloatArray, sigma: FloatArray, n_cells: int, params: MosaicParams
+    cells: IntArray,
+    heights: FloatArray,
+    sigma: FloatArray,
+    n_cells: int,
+    params: MosaicParams,
+    views: IntArray | None = None,
 ) -> CellStats:
     """Robust σ-weighted height of every cell: weighted median, rejection, weighted mean.
 
@@ -124,12 +139,18 @@ def cell_statistics(
     n_cells : int
     params : MosaicParams
         ``outlier_k``, ``spread_floor_m``.
+    views : (N,) int64, optional
+        Which pair each sample comes from.  Samples of one pair in one cell are neighbouring
+        pixels that share their matching windows, so their errors are correlated: the spread
+        is divided by the number of pairs among the inliers, not by the sample count (two
+        pairs that see a rock from two sides disagree by more than either's samples scatter).
 
     Returns
     -------
     CellStats
-        σ² = 1/Σw + (weighted spread of the inliers)/n_eff: the mean's error, widened where the
-        samples scatter more than their own σ says.
+        σ² = 1/Σw + (weighted spread of the inliers)/n, n the effective sample count (the
+        number of pairs with ``views``): the mean's error, widened where the samples scatter
+        more than their own σ says.
     """
     w = 1.0 / np.maximum(sigma, 1e-9) ** 2
     order = np.lexsort((heights, cells))
@@ -153,6 +174,9 @@ def cell_statistics(
         mean = swh / sw
         spread = np.bincount(cells, weights=wi * (heights - mean[cells]) ** 2, minlength=n_cells) / sw
         n_eff = sw**2 / sw2
+        if views is not None:
+            pairs = np.unique(cells[inlier] * (int(views.max()) + 1) + views[inlier]) // (int(views.max()) + 1)
+            n_eff = np.minimum(n_eff, np.bincount(pairs, minlength=n_cells))
         sig = np.sqrt(1.0 / sw + spread / n_eff)
         rejected = np.where(occupied, 1.0 - sw / total, np.nan)
     mean[sw <= 0] = np.nan
@@ -197,27 +221,35 @@ def fuse(pairs: Sequence[FramePoints], params: MosaicParams, *, print_size_mm: f
     scale = print_scale_mm_per_m(pts, print_size_mm, params)
     cell = choose_cell(pts, scale, params)
     origin, shape, flat = grid_index(pts, cell)
-    stats = cell_statistics(flat, pts[:, 2], sig_h, shape[0] * shape[1], params)
+    views = np.concatenate([np.full(len(p.points), k, dtype=np.int64) for k, p in enumerate(pairs)])
+    stats = cell_statistics(flat, pts[:, 2], sig_h, shape[0] * shape[1], params, views)
     height = stats.height.reshape(shape)
     sigma = stats.sigma.reshape(shape)
     count = stats.count.reshape(shape)
     agree = np.nan_to_num(stats.rejected_fraction.reshape(shape), nan=1.0) <= params.max_rejected_fraction
     measured = np.isfinite(height) & agree & (sigma * scale <= params.measured_sigma_mm)
     measured &= ~isolated_outliers(height, sigma, count, params)
+    floating = relief_outliers(height, cell, params)
+    measured &= ~floating
     # Samples lie anywhere in their cell, not at its centre: on a slope g that is g·cell/sqrt(6)
     # of height (a uniform offset over a square), which few samples do not average away.
     gy, gx = np.gradient(height, cell)
     slope = np.nan_to_num(np.hypot(gx, gy), nan=0.0)
     sigma = np.sqrt(sigma**2 + (slope * cell) ** 2 / 6.0 / np.maximum(count, 1))
     measured &= sigma * scale <= params.measured_sigma_mm
-    i, j = np.divmod(flat, shape[1])
+    # Samples of floating cells are mismatches: they leave the coarse levels too.
+    kept = ~floating.ravel()[flat]
+    flat_k = flat[kept]
+    i, j = np.divmod(flat_k, shape[1])
     # How far (cells) each cell is from a cell holding any sample: a coarse level fills no farther.
-    gap = ndimage.distance_transform_edt(np.bincount(flat, minlength=shape[0] * shape[1]).reshape(shape) == 0)
+    gap = ndimage.distance_transform_edt(np.bincount(flat_k, minlength=shape[0] * shape[1]).reshape(shape) == 0)
     for level in range(1, params.coarse_levels + 1):
         if 2**level * cell * scale > params.coarse_max_print_mm:
             break
-        near = gap <= 2 ** (level - 1)
-        _coarse_level(i, j, pts[:, 2], sig_h, 2**level, scale, params, (height, sigma, count, measured), near)
+        _coarse_level(
+            i, j, pts[kept, 2], sig_h[kept], 2**level, scale, params, (height, sigma, count, measured), (gap, cell)
+        )
+    height = sigma_smooth(height, sigma, measured, params)
     filled_h, filled_s = fill_holes(height, sigma, measured, cell, params)
     counts: npt.NDArray[np.int32] = np.where(measured, count, 0).astype(np.int32)
     return Dem(filled_h, filled_s, counts, measured, origin, float(cell), pairs[0].frame)
@@ -232,16 +264,21 @@ def _coarse_level(
     scale: float,
     params: MosaicParams,
     grids: tuple[FloatArray, FloatArray, npt.NDArray[np.int32], npt.NDArray[np.bool_]],
-    near: npt.NDArray[np.bool_],
+    gap: tuple[FloatArray, float],
 ) -> None:
     """Measure still-unmeasured cells on a grid ``factor`` times coarser (in place).
 
     Coarse cells of enough agreeing samples are interpolated bilinearly (between their centres,
-    over the valid ones) to the unmeasured fine cells ``near`` data; the σ adds the samples'
-    spread within the coarse cell (the relief the coarse cell cannot resolve) to the coarse
-    mean's own, so sparse far-field data is measured honestly coarse, without terraces.
+    over the valid ones) to the unmeasured fine cells within half a coarse cell of a sample
+    (``gap_m``: each fine cell's distance to the nearest cell holding one); the σ adds the
+    samples' spread within the coarse cell (the relief the coarse cell cannot resolve) to the
+    coarse mean's own, and grows with that distance as a fill's does (``fill_sigma_growth``):
+    the samples were taken where the ground was seen, and a gap between them (a rock's range
+    shadow) may lie lower or higher than their plane.  So sparse far-field data is measured
+    honestly coarse, without terraces.
     """
     height, sigma, count, measured = grids
+    gap_cells, cell = gap
     h, w = height.shape
     ch, cw = -(-h // factor), -(-w // factor)
     stats = cell_statistics((i // factor) * cw + (j // factor), heights, sigma_h, ch * cw, params)
@@ -251,7 +288,8 @@ def _coarse_level(
         & (np.nan_to_num(stats.rejected_fraction, nan=1.0) <= params.max_rejected_fraction)
         & (fine_sigma * scale <= params.measured_sigma_mm)
     )
-    want = ~measured & near & ok.reshape(ch, cw)[(np.arange(h) // factor)[:, None], (np.arange(w) // factor)[None, :]]
+    coarse_ok = ok.reshape(ch, cw)[(np.arange(h) // factor)[:, None], (np.arange(w) // factor)[None, :]]
+    want = ~measured & (gap_cells <= 0.5 * factor) & coarse_ok
     fi, fj = np.nonzero(want)
     if fi.size == 0:
         return
@@ -268,10 +306,12 @@ def _coarse_level(
             acc_h += wgt * np.nan_to_num(stats.height[idx])
             acc_s += wgt * np.nan_to_num(fine_sigma[idx])
             acc_w += wgt
-    good = acc_w > 1e-9
+    with np.errstate(invalid="ignore", divide="ignore"):
+        new_sigma = np.hypot(acc_s / acc_w, params.fill_sigma_growth * cell * gap_cells[fi, fj])
+    good = (acc_w > 1e-9) & (new_sigma * scale <= params.measured_sigma_mm)
     fi, fj = fi[good], fj[good]
     height[fi, fj] = acc_h[good] / acc_w[good]
-    sigma[fi, fj] = acc_s[good] / acc_w[good]
+    sigma[fi, fj] = new_sigma[good]
     count[fi, fj] = stats.count[(fi // factor) * cw + (fj // factor)]
     measured[fi, fj] = True
 

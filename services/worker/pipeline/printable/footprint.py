@@ -128,7 +128,12 @@ def footprint_plan(
         if measured.sum() < 4:
             raise DegenerateGeometryError("too little measured terrain to follow", measured_nodes=int(measured.sum()))
         if mode is Footprint.measured:
-            pieces = _measured_nodes(measured, params.footprint_smooth_cells, params.footprint_min_piece_share)
+            pieces = _measured_nodes(
+                measured,
+                params.footprint_smooth_cells,
+                params.footprint_min_piece_share,
+                params.footprint_bay_radius_cells,
+            )
             if len(pieces) > 1:
                 return _joined(pieces, measured, params)
             nodes = pieces[0]
@@ -216,24 +221,60 @@ def _disc(radius: int) -> BoolArray:
     return np.asarray(r[:, None] ** 2 + r[None, :] ** 2 <= radius * radius + radius, dtype=bool)
 
 
-def _measured_nodes(measured: BoolArray, radius: int, min_share: float) -> list[BoolArray]:
+def _measured_nodes(measured: BoolArray, radius: int, min_share: float, bay_radius: int) -> list[BoolArray]:
     """Well-measured nodes: gaps and notches closed, strays and spurs opened away; the pieces kept, holes filled.
 
     The pieces are those ≥ ``min_share`` of the largest's area (:func:`kept_pieces`), largest first.
 
     Closing first bridges the small gaps stereo leaves between measured patches, so a scattered
     measurement stays one piece; the opening after it removes what is thinner than the disc.
+    A bay of unmeasured ground that the closing sealed off from the outside (:func:`_sealed_bays`)
+    is given back, so the outline goes round it rather than printing it as fill.
     """
     nodes = measured
     if radius > 0:
         disc = _disc(radius)
         # Pad so the closing does not eat the grid's border (outside counts as not measured).
-        padded = np.pad(nodes, radius + 1)
+        pad = radius + 1
+        padded = np.pad(nodes, pad)
         padded = ndimage.binary_opening(ndimage.binary_closing(padded, disc), disc)
-        nodes = padded[radius + 1 : -radius - 1, radius + 1 : -radius - 1]
+        nodes = padded[pad:-pad, pad:-pad]
         if not nodes.any():  # a sliver thinner than the smoothing: follow it unsmoothed
             nodes = measured
+        bays = _sealed_bays(nodes, measured, bay_radius)
+        if bays.any():
+            opened = ndimage.binary_opening(np.pad(ndimage.binary_fill_holes(nodes) & ~bays, pad), disc)
+            nodes = opened[pad:-pad, pad:-pad] if opened.any() else nodes
     return kept_pieces(nodes, min_share)
+
+
+def _sealed_bays(nodes: BoolArray, measured: BoolArray, bay_radius: int) -> BoolArray:
+    """Unmeasured nodes open to the outside that ``nodes`` (holes filled) takes in, where they form a wide bay.
+
+    A node is open to the outside when unmeasured nodes join it to the grid's border through a
+    channel at least 3 nodes wide: a hole the measurement encloses (or leaves a crack into) is
+    not a bay, and stays as inferred terrain.  A piece of
+    what ``nodes`` takes in from the outside is a bay when some node of it lies more than
+    ``bay_radius`` from every node it does not take in (it holds a disc that wide); narrower
+    pieces are the notches and gaps the closing is meant to bridge.
+
+    Returns
+    -------
+    (ny, nx) bool
+        The bays' nodes (whole pieces).
+    """
+    # Through channels ≥ 3 nodes wide only: a bay behind a narrower crack stays whole (a crack would print).
+    open_ground = ndimage.binary_opening(np.pad(~measured, 2, constant_values=True), _disc(1), border_value=1)
+    labels, _ = ndimage.label(open_ground)
+    outside = (labels == labels[0, 0])[2:-2, 2:-2]
+    taken = np.asarray(ndimage.binary_fill_holes(nodes), dtype=bool) & outside
+    if not taken.any():
+        return taken
+    pieces, n = ndimage.label(taken)
+    depth = ndimage.distance_transform_edt(np.pad(taken, 1))[1:-1, 1:-1]
+    deepest = ndimage.maximum(depth, pieces, index=np.arange(1, n + 1))
+    wide = np.concatenate([[False], np.asarray(deepest) > bay_radius])
+    return np.asarray(wide[pieces], dtype=bool)
 
 
 def _largest_piece(mask: BoolArray) -> BoolArray:
