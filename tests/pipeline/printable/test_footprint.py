@@ -112,3 +112,26 @@ def test_nothing_measured_is_degenerate():
     for mode in (Footprint.measured, Footprint.rectangle, Footprint.disc, Footprint.bbox):
         with pytest.raises(DegenerateGeometryError):
             footprint_cells(empty, empty, mode, PARAMS)
+
+
+def test_measured_gives_back_a_wide_bay_the_closing_sealed_and_keeps_enclosed_holes():
+    ii, jj = np.mgrid[0 : SHAPE[0], 0 : SHAPE[1]]
+    bay = np.hypot(ii - 55, jj - 60) <= 12  # unmeasured ground 24 nodes across ...
+    measured = _wedge() & ~bay
+    measured[66:, 58:63] = False  # ... open to the outside through a mouth 5 nodes wide: the closing seals it
+    data = np.ones(SHAPE, dtype=bool)
+    cells, info = footprint_cells(measured, data, Footprint.measured, PARAMS)
+    _one_piece_no_holes(cells)
+    nodes = cell_nodes(cells)
+    assert nodes[bay].mean() < 0.05  # the walls go round the bay: it is not printed as fill
+    assert info["measured_node_fraction"] > 0.97 and (nodes & measured).sum() > 0.95 * measured.sum()
+    # The same area enclosed by measurement (no mouth) cannot be cut out: it stays, as inferred terrain.
+    enclosed = _wedge() & ~bay
+    cells, _ = footprint_cells(enclosed, data, Footprint.measured, PARAMS)
+    _one_piece_no_holes(cells)
+    assert cell_nodes(cells)[bay].all()
+    # A narrow notch is what the closing is for: bridged, not a bay.
+    notched = _wedge()
+    notched[70:, 59:62] = False
+    cells, _ = footprint_cells(notched, data, Footprint.measured, PARAMS)
+    assert cell_nodes(cells)[72:79, 59:62].all()

@@ -266,8 +266,8 @@ def _sealed_bays(nodes: BoolArray, measured: BoolArray, bay_radius: int) -> Bool
     # Through channels ≥ 3 nodes wide only: a bay behind a narrower crack stays whole (a crack would print).
     open_ground = ndimage.binary_opening(np.pad(~measured, 2, constant_values=True), _disc(1), border_value=1)
     labels, _ = ndimage.label(open_ground)
-    outside = (labels == labels[0, 0])[2:-2, 2:-2]
-    taken = np.asarray(ndimage.binary_fill_holes(nodes), dtype=bool) & outside
+    outside = np.asarray(labels == labels[0, 0], dtype=bool)[2:-2, 2:-2]
+    taken: BoolArray = np.asarray(ndimage.binary_fill_holes(nodes), dtype=bool) & outside
     if not taken.any():
         return taken
     pieces, n = ndimage.label(taken)
