@@ -69,11 +69,33 @@ def mosaic_section(data: dict[str, Any] | None, img_dir: Path) -> list[str]:
     for key, at_most, label in checks:
         per_n = ", ".join(f"N={r['n_pairs']} {_verdict(r.get(key), t[key], at_most=at_most)}" for r in fused)
         verdicts.append(f"- {label}: {per_n}")
-    out += ["Against the targets, per N:", "", *verdicts, ""]
+    out += ["Against the targets, per N (means over the seeds):", "", *verdicts, ""]
+    out += _worst(data["rows"])
     out += _timing(data)
     out += _real(data)
     out += _figure(data, img_dir)
     return out
+
+
+def _worst(rows: list[dict[str, Any]]) -> list[str]:
+    """The worst seed of each N on every figure (the targets hold for each seed, not only on average)."""
+    fused = [r for r in rows if r["what"] == "fused"]
+    lines = []
+    for n in sorted({r["n_pairs"] for r in fused}):
+        group = [r for r in fused if r["n_pairs"] == n]
+
+        def pick(key: str, worst: Any, group: list[dict[str, Any]] = group) -> str:
+            vals = [(r[key], r["seed"]) for r in group if r.get(key) is not None]
+            if not vals:
+                return "–"
+            value, seed = worst(vals)
+            return f"{value:.3f} (seed {seed})"
+
+        lines.append(
+            f"- N={n}: p95 {pick('error_p95_m', max)}, measured share {pick('measured_fraction', min)}, "
+            f"roughness {pick('roughness_ratio', max)}, within 2σ {pick('within_2sigma', min)}"
+        )
+    return ["Worst seed per N:", "", *lines, ""] if lines else []
 
 
 def _timing(data: dict[str, Any]) -> list[str]:
