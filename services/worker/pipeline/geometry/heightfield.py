@@ -155,37 +155,50 @@ def masked_layout(cells: BoolArray) -> MaskedLayout:
 
 
 def _base_strips(cells: BoolArray, low: IntArray) -> IntArray:
-    """Downward-facing base triangles: each run of kept cells zipped between its outline nodes."""
-    outline = low >= 0
-    tris: list[IntArray] = []
-    edges = np.diff(np.pad(cells.astype(np.int8), ((0, 0), (1, 1))), axis=1)  # +1 run start, -1 run end
-    for i in range(cells.shape[0]):
-        run_starts = np.flatnonzero(edges[i] == 1)
-        run_ends = np.flatnonzero(edges[i] == -1)  # node column of the run's east side
-        for a, e in zip(run_starts, run_ends, strict=True):
-            bottom = a + np.flatnonzero(outline[i, a : e + 1])  # node columns on row line i
-            top = a + np.flatnonzero(outline[i + 1, a : e + 1])  # and on row line i + 1
-            tris.append(_zip_strip(low[i, bottom], bottom, low[i + 1, top], top))
-    return np.concatenate(tris) if tris else np.zeros((0, 3), dtype=np.int64)
+    """Downward-facing base triangles: each run of kept cells zipped between its outline nodes.
 
-
-def _zip_strip(b_idx: IntArray, b_x: IntArray, t_idx: IntArray, t_x: IntArray) -> IntArray:
-    """Triangulate the strip between two sorted rows of vertices (same first and last x), facing down.
-
-    Walks both rows left to right, always advancing the row whose next vertex is nearer, so
-    every triangle has two vertices on one row and one on the other (never degenerate).
+    A run of kept cells in cell row i spans node columns a..e; its strip lies between the outline
+    nodes of row line i (bottom) and row line i + 1 (top) in that span, both rows starting at a
+    and ending at e.  Each strip is walked left to right, always advancing the row whose next
+    vertex is nearer (bottom first on ties), so every triangle has two vertices on one row and
+    one on the other (never degenerate).  All runs are zipped at once: strips in row-major run
+    order, each strip's triangles in walking order.
     """
-    # Advance events: the bottom row's vertices 1.., then the top row's, in x order (bottom first on ties).
-    x = np.concatenate([b_x[1:], t_x[1:]])
-    is_top = np.concatenate([np.zeros(b_x.size - 1, dtype=bool), np.ones(t_x.size - 1, dtype=bool)])
-    order = np.lexsort((is_top, x))
-    is_top = is_top[order]
-    p = np.cumsum(~is_top) - (~is_top)  # bottom vertex before each event
-    q = np.cumsum(is_top) - is_top  # top vertex before each event
+    n_rows, n_cells = cells.shape
+    outline = low >= 0
+    west = np.zeros_like(cells)
+    west[:, 1:] = cells[:, :-1]
+    run_of_cell = np.cumsum(cells & ~west).reshape(cells.shape) - 1  # row-major run id of each kept cell
+    node_run = np.full((n_rows, n_cells + 1), -1, dtype=np.int64)  # run whose span holds the node, on row line i
+    node_run[:, :-1][cells] = run_of_cell[cells]
+    east_end = cells.copy()
+    east_end[:, :-1] &= ~cells[:, 1:]  # the run's last cell: node column + 1 is its east end
+    node_run[:, 1:][east_end] = run_of_cell[east_end]
+    n_runs = int(run_of_cell.max()) + 1 if cells.any() else 0
+    if n_runs == 0:
+        return np.zeros((0, 3), dtype=np.int64)
+    in_run = node_run >= 0
+    bottom, top = in_run & outline[:-1], in_run & outline[1:]  # strip vertices on row lines i and i + 1
+    # Row-major order groups each row's vertices by run, in x order.
+    run_b, x_b, idx_b = node_run[bottom], np.nonzero(bottom)[1], low[:-1][bottom]
+    run_t, x_t, idx_t = node_run[top], np.nonzero(top)[1], low[1:][top]
+    n_b, n_t = np.bincount(run_b, minlength=n_runs), np.bincount(run_t, minlength=n_runs)
+    start_b, start_t = np.cumsum(n_b) - n_b, np.cumsum(n_t) - n_t
+    # Advance events: each row's vertices after its first, in (run, x) order, bottom first on ties.
+    ev_b = np.flatnonzero(np.arange(run_b.size) != start_b[run_b])
+    ev_t = np.flatnonzero(np.arange(run_t.size) != start_t[run_t])
+    run = np.concatenate([run_b[ev_b], run_t[ev_t]])
+    is_top = np.concatenate([np.zeros(ev_b.size, dtype=bool), np.ones(ev_t.size, dtype=bool)])
+    order = np.lexsort((is_top, np.concatenate([x_b[ev_b], x_t[ev_t]]), run))
+    run, is_top = run[order], is_top[order]
+    # Global indices of the bottom / top vertex before each event: events of earlier runs and
+    # earlier events of this run counted, each run's first vertex added back.
+    p = start_b[run] + np.cumsum(~is_top) - (~is_top) - (np.cumsum(n_b - 1) - (n_b - 1))[run]
+    q = start_t[run] + np.cumsum(is_top) - is_top - (np.cumsum(n_t - 1) - (n_t - 1))[run]
     # Counter-clockwise from above: (B[p], B[p+1], T[q]) or (B[p], T[q+1], T[q]); reversed to face down.
-    first = b_idx[p]
-    second = np.where(is_top, t_idx[np.minimum(q + 1, t_idx.size - 1)], b_idx[np.minimum(p + 1, b_idx.size - 1)])
-    third = t_idx[q]
+    first = idx_b[p]
+    second = np.where(is_top, idx_t[np.minimum(q + 1, idx_t.size - 1)], idx_b[np.minimum(p + 1, idx_b.size - 1)])
+    third = idx_t[q]
     return np.column_stack([first, third, second])
 
 

@@ -9,9 +9,10 @@ and :func:`harmonic_fill`, the membrane that fills unknown nodes under the footp
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
-from scipy import sparse
+from scipy import ndimage, sparse
 from scipy.sparse.linalg import spsolve
 
 from services.worker.pipeline.checks import check_shape
@@ -62,6 +63,7 @@ def grid_print(
     exaggeration: float,
     *,
     region: tuple[float, float, float, float] | None = None,
+    plan: tuple[BoolArray, BoolArray, dict[str, Any]] | None = None,
 ) -> PrintableResult:
     """Print a ground grid over its footprint: top, walls along the outline, flat base.
 
@@ -78,6 +80,9 @@ def grid_print(
         Factor applied to heights.
     region : (x_min, x_max, y_min, y_max), optional
         ``region`` mode: the bounds, metres in the grid's frame.
+    plan : (cells, plinth, info), optional
+        :func:`footprint_plan` of this grid's measured and data nodes in ``mode``, when the
+        caller has already made it (the solid route, to decide whether to grid again).
 
     Returns
     -------
@@ -94,7 +99,7 @@ def grid_print(
     box = None
     if mode is Footprint.region and region is not None:
         box = region_box(region, grid.origin, grid.cell, heights.shape)
-    cells, plinth, info = footprint_plan(measured, data, mode, params, region=box)
+    cells, plinth, info = footprint_plan(measured, data, mode, params, region=box) if plan is None else plan
     rows, cols = np.nonzero(cells)
     r0, r1, c0, c1 = int(rows.min()), int(rows.max()) + 1, int(cols.min()), int(cols.max()) + 1  # node bounds
     sub = np.s_[r0 : r1 + 1, c0 : c1 + 1]
@@ -102,8 +107,8 @@ def grid_print(
     # Plinth nodes: those no terrain cell touches (a terrain cell's nodes keep their heights).
     base_nodes = cell_nodes(plinth) & ~cell_nodes(cells & ~plinth)
     known = data[sub] & ~base_nodes
-    filled = harmonic_fill(np.where(known, heights[sub], 0.0), known)
     layout = masked_layout(cells)
+    filled = harmonic_fill(np.where(known, heights[sub], 0.0), known, needed=cell_nodes(cells))
     on_plinth = base_nodes.ravel()[layout.top_nodes]
     top_h = filled.ravel()[layout.top_nodes]
     extent = np.array([(c1 - c0) * grid.cell, (r1 - r0) * grid.cell])
@@ -173,7 +178,7 @@ def masked_solid(top_mm: FloatArray, layout: MaskedLayout, cell_mm: float) -> Fl
     return np.concatenate([top, bottom]).astype(np.float64)
 
 
-def harmonic_fill(heights: FloatArray, known: BoolArray) -> FloatArray:
+def harmonic_fill(heights: FloatArray, known: BoolArray, *, needed: BoolArray | None = None) -> FloatArray:
     """Fill unknown nodes with the discrete harmonic (membrane) interpolant of the known ones.
 
     Solves the 4-neighbour Laplace equation on the unknown nodes with the known nodes held fixed
@@ -185,18 +190,30 @@ def harmonic_fill(heights: FloatArray, known: BoolArray) -> FloatArray:
         Values at the known nodes (others ignored).
     known : (ny, nx) bool
         At least one node known.
+    needed : (ny, nx) bool, optional
+        The nodes whose values the caller reads.  Each 4-connected piece of unknown nodes is an
+        independent system (known nodes separate the pieces), so a piece without a needed node
+        is skipped: the same values where they are read, without solving the empty land outside
+        a footprint (most of the unknown nodes of a rover view's crop).
 
     Returns
     -------
     (ny, nx) float64
+        Skipped unknown nodes keep their ``heights`` value.
     """
     out = heights.copy()
     unknown = ~known
+    if not known.any() and unknown.any():
+        raise DegenerateGeometryError("no known height to fill from", grid=list(heights.shape))
+    if needed is not None and unknown.any():
+        labels, _ = ndimage.label(unknown)  # 4-connected: the Laplacian's links
+        solved = np.zeros(int(labels.max()) + 1, dtype=bool)
+        solved[labels[needed & unknown]] = True
+        solved[0] = False  # label 0 is the known nodes
+        unknown = solved[labels]
     n_unknown = int(unknown.sum())
     if n_unknown == 0:
         return out
-    if not known.any():
-        raise DegenerateGeometryError("no known height to fill from", grid=list(heights.shape))
     ny, nx = heights.shape
     index = np.full(heights.shape, -1, dtype=np.int64)
     index[unknown] = np.arange(n_unknown)

@@ -17,7 +17,7 @@ from services.worker.pipeline.geometry.raster import rasterize_coverage, rasteri
 from services.worker.pipeline.geometry.transform import affine, apply_transform
 from services.worker.pipeline.geometry.verdict import check_printable
 from services.worker.pipeline.params import PrintParams
-from services.worker.pipeline.printable.footprint import footprint_cells
+from services.worker.pipeline.printable.footprint import footprint_plan
 from services.worker.pipeline.printable.frame import Surface
 from services.worker.pipeline.printable.masked import GroundGrid, grid_print, harmonic_fill
 from services.worker.pipeline.printable.verdict import PrintableResult
@@ -137,14 +137,16 @@ def _footprint_route(
     else:
         lo, hi = _trim_footprint(ground, surface.faces, lo, hi, params)
     grid = _ground_grid(ground, surface, lo, hi, params)
+    plan = None
     if footprint is not Footprint.region:
-        cells, _ = footprint_cells(grid.measured, np.isfinite(grid.heights), footprint, params)
-        rows, cols = np.nonzero(cells)
+        plan = footprint_plan(grid.measured, np.isfinite(grid.heights), footprint, params)
+        rows, cols = np.nonzero(plan[0])
         span = np.array([cols.max() + 1 - cols.min(), rows.max() + 1 - rows.min()]) * grid.cell
         if span.max() < _REGRID_BELOW * float((hi - lo).max()):
             new_lo = lo + grid.cell * np.array([cols.min(), rows.min()])
             grid = _ground_grid(ground, surface, new_lo, new_lo + span, params)
-    result = grid_print(grid, footprint, params, size, base, exaggeration, region=region)
+            plan = None  # a new grid: grid_print plans its footprint
+    result = grid_print(grid, footprint, params, size, base, exaggeration, region=region, plan=plan)
     return PrintableResult(result.mesh, result.report, result.transform @ surface.frame)
 
 
