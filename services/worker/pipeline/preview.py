@@ -21,7 +21,7 @@ from PIL import Image, ImageDraw
 
 from services.worker.pipeline.export import INFERRED_RGB, OBSERVED_RGB, PLINTH_RGB
 from services.worker.pipeline.geometry.mesh import terrain_inferred_fraction
-from services.worker.pipeline.geometry.raster import rasterize_top
+from services.worker.pipeline.geometry.raster import top_faces
 from services.worker.pipeline.types import BoolArray, FloatArray, IntArray, Mesh
 from shared.errors import DegenerateGeometryError, InputError
 
@@ -150,21 +150,21 @@ def _render(mesh: Mesh, width: int, height: int) -> tuple[FloatArray, float]:
     # Back faces of a closed solid are never visible; culling them also skips the base's long
     # fan triangles, whose screen bounding boxes would dominate the rasteriser's work.
     front = np.flatnonzero(face_n @ forward < 0)
-    _, front_at, weights = rasterize_top(screen, mesh.faces[front], np.zeros(2), 1.0, (h, w))
-    covered = front_at >= 0
+    top = top_faces(screen, mesh.faces[front], np.zeros(2), 1.0, (h, w))  # the covered pixels only
     terrain = face_n[:, 2] > 1e-9
     vert_n = _vertex_normals(mesh.faces[terrain], face_n[terrain], mesh.n_vertices)
 
     # Gouraud shading: light and tint per vertex on the terrain (its 0.4 mm grid is a few
     # pixels per cell, indistinguishable from per-pixel normals), flat per face elsewhere.
     vert_rgb = _tint(mesh.observed, mesh.plinth) * _lambert(vert_n)[:, None]  # (n, 3)
-    pix_face = front[front_at[covered]]
+    pix_face = front[top.face]
     on_terrain = terrain[pix_face]
     # Flat shading only where a pixel shows a wall or the base (a few % of the faces).
     structure = pix_face[~on_terrain]
     shaded = np.empty((pix_face.size, 3), dtype=np.float32)
     shaded[~on_terrain] = (np.array(_STRUCTURE_RGB, dtype=np.float32) / 255.0) * _lambert(face_n[structure])[:, None]
-    bary = np.clip(weights[covered][on_terrain], 0.0, 1.0).astype(np.float32)
+    l1, l2 = top.l1[on_terrain], top.l2[on_terrain]
+    bary = np.clip(np.column_stack([1.0 - l1 - l2, l1, l2]), 0.0, 1.0).astype(np.float32)
     bary /= bary.sum(axis=1, keepdims=True)
     corner = mesh.faces[pix_face[on_terrain]]  # (p, 3)
     shaded[on_terrain] = np.einsum("pk,pkc->pc", bary, vert_rgb[corner])
@@ -174,7 +174,7 @@ def _render(mesh: Mesh, width: int, height: int) -> tuple[FloatArray, float]:
     top_rgb = np.array([0.11, 0.13, 0.16], dtype=np.float32)
     bottom_rgb = np.array([0.23, 0.25, 0.29], dtype=np.float32)
     image = np.broadcast_to(top_rgb + (bottom_rgb - top_rgb) * rows, (h, w, 3)).copy()
-    image.reshape(-1, 3)[np.flatnonzero(covered)] = np.clip(shaded, 0.0, 1.0)
+    image.reshape(-1, 3)[top.node] = np.clip(shaded, 0.0, 1.0)
     if ss > 1:
         image = image.reshape(height, ss, width, ss, 3).mean(axis=(1, 3))
     return image, float(px / ss)

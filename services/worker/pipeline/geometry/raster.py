@@ -1,23 +1,34 @@
 """Rasterising triangles onto regular grids: the z-buffer and its chunked enumeration.
 
-Owns :func:`rasterize_top` (shared by the printable solid route, the preview and the
-completion benchmark), :func:`rasterize_coverage` (the nodes it covers, without the z-buffer)
-and :func:`expand_counts` (which they and the voxeliser use to bound memory).  A leaf: numpy
-only.
+Owns :func:`rasterize_top` (shared by the printable solid route and the benchmarks),
+:func:`top_faces` (the same at the covered nodes only: the preview's image),
+:func:`rasterize_coverage` (the nodes it covers, without the z-buffer) and :func:`expand_counts`
+(which they and the voxeliser use to bound memory).  A leaf: numpy only.
 """
 
 from __future__ import annotations
 
 from collections.abc import Iterator
+from typing import NamedTuple
 
 import numpy as np
 
 from services.worker.pipeline.types import BoolArray, FloatArray, IntArray
 
-__all__ = ["expand_counts", "rasterize_coverage", "rasterize_top"]
+__all__ = ["TopFaces", "expand_counts", "rasterize_coverage", "rasterize_top", "top_faces"]
 
 #: Candidate (triangle, cell) pairs handled per vectorised chunk: bounds memory to ~0.5 GB.
 _CHUNK = 4_000_000
+
+
+class TopFaces(NamedTuple):
+    """The covered nodes of a z-buffer and the topmost triangle over each (see :func:`top_faces`)."""
+
+    node: IntArray  # (k,) flat node indices (row-major), increasing
+    face: IntArray  # (k,) index of the topmost triangle over each node
+    height: FloatArray  # (k,) its barycentric height there
+    l1: FloatArray  # (k,) the node's barycentric weight of that triangle's second corner
+    l2: FloatArray  # (k,) and of its third (the first's is 1 − l1 − l2)
 
 
 def rasterize_top(
@@ -28,7 +39,7 @@ def rasterize_top(
     Parameters
     ----------
     points : (n, 3) float64
-        Vertices in a z-up frame (any length unit); larger z wins.
+        Finite vertices in a z-up frame (any length unit); larger z wins.
     faces : (m, 3) int64
     origin : (2,) float64
         (x, y) of node (0, 0).
@@ -49,23 +60,65 @@ def rasterize_top(
         Barycentric weights of the node in that triangle (NaN where none).
     """
     ny, nx = shape
-    z = points[faces, 2]  # (m, 3)
+    best, best_face, l1, l2 = _z_buffer(points, faces, origin, cell, shape)
+    best[best_face < 0] = np.nan
+    weights = np.empty((ny * nx, 3))
+    weights[:, 1] = l1
+    weights[:, 2] = l2
+    weights[:, 0] = 1.0 - l1 - l2
+    return best.reshape(ny, nx), best_face.reshape(ny, nx), weights.reshape(ny, nx, 3)
+
+
+def top_faces(
+    points: FloatArray, faces: IntArray, origin: FloatArray, cell: float, shape: tuple[int, int]
+) -> TopFaces:
+    """:func:`rasterize_top` at the covered nodes only (a sparse z-buffer, e.g. of a mostly empty image).
+
+    Parameters and grid as :func:`rasterize_top`; the same values at the same nodes.
+    """
+    best, best_face, l1, l2 = _z_buffer(points, faces, origin, cell, shape)
+    node = np.flatnonzero(best_face >= 0)
+    return TopFaces(node, best_face[node], best[node], l1[node], l2[node])
+
+
+def _z_buffer(
+    points: FloatArray, faces: IntArray, origin: FloatArray, cell: float, shape: tuple[int, int]
+) -> tuple[FloatArray, IntArray, FloatArray, FloatArray]:
+    """Flat (ny · nx,) topmost height (−inf where none), face (−1), and barycentric l1, l2 (NaN)."""
+    ny, nx = shape
+    # Per face: the first corner's z and the rises to the other two (contiguous columns; the
+    # same differences as taken per pair from (m, 3) rows, so the same heights).
+    z = points[:, 2]
+    z0 = z[faces[:, 0]]
+    dz1, dz2 = z[faces[:, 1]] - z0, z[faces[:, 2]] - z0
     best = np.full(ny * nx, -np.inf)
     best_face = np.full(ny * nx, -1, dtype=np.int64)
-    weights = np.full((ny * nx, 3), np.nan)
+    w1, w2 = np.full(ny * nx, np.nan), np.full(ny * nx, np.nan)
     for owner, node, l1, l2 in _covering_pairs(points, faces, origin, cell, shape):
-        zt = z[owner]
-        h = zt[:, 0] + l1 * (zt[:, 1] - zt[:, 0]) + l2 * (zt[:, 2] - zt[:, 0])
-        np.maximum.at(best, node, h)
+        h = z0.take(owner) + l1 * dz1.take(owner) + l2 * dz2.take(owner)
+        _scatter_max(best, node, h)
         # A later chunk that raises a node's maximum rewrites its face here too.
         win = np.flatnonzero(h == best[node])
         at = node.take(win)
         best_face[at] = owner.take(win)
-        weights[at, 1] = l1.take(win)
-        weights[at, 2] = l2.take(win)
-    best[best_face < 0] = np.nan
-    weights[:, 0] = 1.0 - weights[:, 1] - weights[:, 2]
-    return best.reshape(ny, nx), best_face.reshape(ny, nx), weights.reshape(ny, nx, 3)
+        w1[at] = l1.take(win)
+        w2[at] = l2.take(win)
+    return best, best_face, w1, w2
+
+
+def _scatter_max(best: FloatArray, index: IntArray, values: FloatArray) -> None:
+    """``np.maximum.at(best, index, values)`` for finite values, by rounds of plain assignment.
+
+    Each round writes the candidates still above their node's maximum; one of the writes to a
+    node lands, so its maximum rises and the candidates left are above it.  A node covered k
+    times takes at most k rounds, typically 2–3 in all, ~5× faster than ``ufunc.at`` here.
+    Ties keep the value already there, as ``np.maximum`` does.
+    """
+    cand = np.flatnonzero(values > best[index])
+    while cand.size:
+        at, v = index.take(cand), values.take(cand)
+        best[at] = v
+        cand = cand[v > best[at]]
 
 
 def rasterize_coverage(
