@@ -133,14 +133,16 @@ def write_printable_files(
     header, metadata : OBJ comment lines and 3MF metadata.
     """
     written = []
+    # OBJ and 3MF write the same coordinates to 5 decimals: their digits are computed once.
+    coords = _coordinate_digits(printed) if {OutputFormat.obj, OutputFormat.threemf} <= set(formats) else None
     for fmt in formats:
         path = out_dir / f"printable.{fmt.value}"
         if fmt is OutputFormat.stl:
             write_stl(path, printed)
         elif fmt is OutputFormat.obj:
-            write_obj(path, printed, header_lines=header)
+            _write_obj(path, printed, header, None, coords)
         else:
-            write_3mf(path, printed, metadata=metadata)
+            _write_3mf(path, printed, metadata, coords)
         written.append(path.name)
     return written
 
@@ -171,13 +173,14 @@ def colorize_disparity(disparity: npt.NDArray[np.floating]) -> npt.NDArray[np.ui
     check_shape(disparity, ("H", "W"), "disparity")
     with np.errstate(invalid="ignore"):
         valid = np.isfinite(disparity) & (disparity > 0)
-    rgb = np.zeros((*disparity.shape, 3), dtype=np.uint8)
     if not valid.any():
-        return rgb
+        return np.zeros((*disparity.shape, 3), dtype=np.uint8)
     lo, hi = np.percentile(disparity[valid], [1.0, 99.0])
     scaled = np.clip((np.where(valid, disparity, lo) - lo) / max(hi - lo, 1e-6), 0.0, 1.0)
     bgr = cv2.applyColorMap(np.rint(scaled * 255.0).astype(np.uint8), cv2.COLORMAP_TURBO)
-    rgb[valid] = bgr[valid][:, ::-1]
+    # Whole-image channel swap, then invalid pixels zeroed: ~4× faster than two boolean gathers.
+    rgb: npt.NDArray[np.uint8] = cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
+    np.multiply(rgb, valid[..., None], out=rgb)
     return rgb
 
 
@@ -244,8 +247,14 @@ def write_obj(
     colors : (n, 3) uint8, optional
         Vertex colours; default :func:`vertex_colors` (observed / inferred).
     """
+    _write_obj(path, mesh, header_lines, colors, None)
+
+
+def _write_obj(
+    path: str | Path, mesh: Mesh, header_lines: Sequence[str], colors: np.ndarray | None, coords: list[Digits] | None
+) -> None:
     rgb = (vertex_colors(mesh) if colors is None else np.asarray(colors)) / 255.0
-    v = mesh.vertices
+    x, y, z = _coordinate_digits(mesh) if coords is None else coords
     lines = [f"# {part}".rstrip() for line in header_lines for part in str(line).splitlines() or [""]]
     lines.append(f"# vertices {mesh.n_vertices}, faces {mesh.n_faces}; colour: observed "
                  f"{OBSERVED_RGB}, inferred {INFERRED_RGB}" + ("" if mesh.plinth is None else f", plinth {PLINTH_RGB}"))
@@ -254,7 +263,7 @@ def write_obj(
         fh.write(
             _text_table(
                 ["v ", " ", " ", " ", " ", " ", "\n"],
-                [(v[:, 0], 5), (v[:, 1], 5), (v[:, 2], 5), (rgb[:, 0], 4), (rgb[:, 1], 4), (rgb[:, 2], 4)],
+                [x, y, z, (rgb[:, 0], 4), (rgb[:, 1], 4), (rgb[:, 2], 4)],
             )
         )
         if mesh.n_faces:
@@ -279,6 +288,12 @@ def write_3mf(path: str | Path, mesh: Mesh, *, metadata: Mapping[str, str] | Non
     Each triangle takes the "inferred" material when any of its vertices is inferred, so
     reconstructed regions are never shown as measured.
     """
+    _write_3mf(path, mesh, metadata, None)
+
+
+def _write_3mf(
+    path: str | Path, mesh: Mesh, metadata: Mapping[str, str] | None, coords: list[Digits] | None
+) -> None:
     _require_faces(mesh)
     meta_xml = []
     for key, value in (metadata or {}).items():
@@ -291,7 +306,8 @@ def write_3mf(path: str | Path, mesh: Mesh, *, metadata: Mapping[str, str] | Non
     if mesh.plinth is not None:  # a third material, only when there is a plinth (one piece: as before)
         material[mesh.plinth[mesh.faces].any(axis=1)] = 2
         plinth_base = '<base name="plinth" displaycolor="#{:02X}{:02X}{:02X}FF"/>'.format(*PLINTH_RGB)
-    v, f = mesh.vertices, mesh.faces
+    f = mesh.faces
+    x, y, z = _coordinate_digits(mesh) if coords is None else coords
     head = (
         '<?xml version="1.0" encoding="UTF-8"?>\n'
         f'<model unit="millimeter" xml:lang="en-US" xmlns="{_3MF_CORE}" xmlns:marsprint="{_MARSPRINT_NS}">\n'
@@ -303,7 +319,7 @@ def write_3mf(path: str | Path, mesh: Mesh, *, metadata: Mapping[str, str] | Non
     model = b"".join(
         [
             head.encode("utf-8"),
-            _text_table(['<vertex x="', '" y="', '" z="', '"/>\n'], [(v[:, 0], 5), (v[:, 1], 5), (v[:, 2], 5)]),
+            _text_table(['<vertex x="', '" y="', '" z="', '"/>\n'], [x, y, z]),
             b"</vertices>\n<triangles>\n",
             _text_table(
                 ['<triangle v1="', '" v2="', '" v3="', '" pid="1" p1="', '"/>\n'],
@@ -424,11 +440,22 @@ def _require_faces(mesh: Mesh) -> None:
         raise DegenerateGeometryError("cannot write a mesh file without faces", vertices=mesh.n_vertices)
 
 
-def _text_table(parts: Sequence[str], columns: Sequence[tuple[np.ndarray, int]]) -> bytes:
+#: A column's ASCII digits from :func:`_number_ascii`: (w, n) uint8, right-aligned, 0-padded above.
+Digits = npt.NDArray[np.uint8]
+
+
+def _coordinate_digits(mesh: Mesh) -> list[Digits]:
+    """The x, y, z digits of a mesh's vertices to 5 decimals (0.01 µm in millimetres), as OBJ and 3MF write them."""
+    v = mesh.vertices
+    return [_number_ascii(v[:, k], 5) for k in range(3)]
+
+
+def _text_table(parts: Sequence[str], columns: Sequence[tuple[np.ndarray, int] | Digits]) -> bytes:
     """Format rows ``parts[0] c0 parts[1] c1 … parts[k]`` as ASCII, all rows at once.
 
     Each column ``(values (n,), decimals)`` is written as ``%.{decimals}f`` would (``decimals``
-    0: an integer), shortest form; a value that rounds to zero is written unsigned.  Digits are
+    0: an integer), shortest form; a value that rounds to zero is written unsigned.  A column may
+    also be given as its :data:`Digits` already (a column two files share).  Digits are
     computed on whole columns (one vectorised pass per digit place) instead of by Python's
     ``%`` per number, which made text formatting most of the export stage (3–4× faster).
 
@@ -439,12 +466,13 @@ def _text_table(parts: Sequence[str], columns: Sequence[tuple[np.ndarray, int]])
     """
     if len(parts) != len(columns) + 1:
         raise ValueError("need one more literal part than columns")
-    n = int(columns[0][0].shape[0]) if columns else 0
+    digits = [c if isinstance(c, np.ndarray) else _number_ascii(np.asarray(c[0]), c[1]) for c in columns]
+    n = int(digits[0].shape[1]) if digits else 0
     if n == 0:
         return b""
     blocks = [_literal(parts[0], n)]
-    for (values, decimals), part in zip(columns, parts[1:], strict=True):
-        blocks += [_number_ascii(np.asarray(values), decimals), _literal(part, n)]
+    for column, part in zip(digits, parts[1:], strict=True):
+        blocks += [column, _literal(part, n)]
     table = np.concatenate(blocks, axis=0)  # (width, n), 0 = padding
     # Row-major bytes, padding dropped by bytes.translate (C, no boolean mask): ~⅓ faster.
     return table.T.tobytes().translate(None, b"\x00")
@@ -455,7 +483,7 @@ def _literal(text: str, n: int) -> np.ndarray:
     return np.broadcast_to(raw[:, None], (raw.size, n))
 
 
-def _number_ascii(values: np.ndarray, decimals: int) -> np.ndarray:
+def _number_ascii(values: np.ndarray, decimals: int) -> Digits:
     """(n,) numbers → (w, n) uint8: column j holds number j's ASCII, right-aligned, 0-padded above."""
     scaled = np.abs(values.astype(np.float64)) * 10.0**decimals
     if scaled.size and not (np.isfinite(scaled).all() and scaled.max() < 2.0**63):
