@@ -81,8 +81,8 @@ class Mesh:
         writer, the printability metrics and the preview all need them for the printable solid,
         and a mesh is not modified once built.  Read-only: callers that normalise make a copy.
         """
-        from services.worker.pipeline.geometry.mesh import triangle_normals
+        from services.worker.pipeline.geometry.mesh import corner_normals, face_corners
 
-        normals = triangle_normals(self.vertices[self.faces])
+        normals = corner_normals(*face_corners(self.vertices, self.faces))
         normals.flags.writeable = False
         return normals

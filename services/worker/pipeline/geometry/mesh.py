@@ -4,7 +4,8 @@ Owns face connectivity (:func:`face_components`, :func:`component_summary`,
 :func:`largest_component`), edge topology (:func:`edge_report`, :func:`edge_topology`) and the
 triangle integrals that the routes, the preview, the exporters and the metrics share
 (:func:`triangle_normals`, :func:`triangle_areas`, :func:`signed_volume`,
-:func:`terrain_inferred_fraction`).  A leaf: numpy and scipy only.
+:func:`terrain_inferred_fraction`; :func:`face_corners` and :func:`corner_normals` give the same
+numbers from coordinate rows, faster).  A leaf: numpy and scipy only.
 """
 
 from __future__ import annotations
@@ -21,10 +22,12 @@ from shared.errors import DegenerateGeometryError
 
 __all__ = [
     "component_summary",
+    "corner_normals",
     "EdgeReport",
     "edge_report",
     "edge_topology",
     "face_components",
+    "face_corners",
     "largest_component",
     "signed_volume",
     "terrain_inferred_fraction",
@@ -47,12 +50,54 @@ def triangle_normals(tri: FloatArray) -> FloatArray:
         Pointing to the side from which the corners run counter-clockwise (right-handed).
     """
     u, v = tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]
-    # np.cross's products, written out: the same bits without its broadcasting set-up (~25 %).
     normals: FloatArray = np.empty(u.shape)
-    normals[:, 0] = u[:, 1] * v[:, 2] - u[:, 2] * v[:, 1]
-    normals[:, 1] = u[:, 2] * v[:, 0] - u[:, 0] * v[:, 2]
-    normals[:, 2] = u[:, 0] * v[:, 1] - u[:, 1] * v[:, 0]
+    _cross(u.T, v.T, normals.T)
     return normals
+
+
+def face_corners(vertices: FloatArray, faces: IntArray) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """Each face's corners by coordinate: ``vertices[faces[:, k]].T`` for k = 0, 1, 2.
+
+    Parameters
+    ----------
+    vertices : (n, 3) float64
+    faces : (m, 3) int64
+
+    Returns
+    -------
+    a, b, c : (3, m) float64
+        x, y, z rows of the first, second and third corners, each the transpose of an (m, 3)
+        row gather (``take`` along axis 0: ~2.5× faster than ``vertices[faces]``).  The memory
+        stays (m, 3) rows, so a matrix product over them runs the same BLAS call, with the same
+        rounding, as over ``vertices[faces][:, k]``.
+    """
+    corners = np.ascontiguousarray(faces.T)
+    a, b, c = (vertices.take(corners[k], axis=0).T for k in range(3))
+    return a, b, c
+
+
+def corner_normals(a: FloatArray, b: FloatArray, c: FloatArray) -> FloatArray:
+    """:func:`triangle_normals` of corners given by coordinate rows (:func:`face_corners`), bit for bit.
+
+    Parameters
+    ----------
+    a, b, c : (3, m) float64
+
+    Returns
+    -------
+    normals : (m, 3) float64
+    """
+    normals: FloatArray = np.empty((a.shape[1], 3))
+    _cross(b - a, c - a, normals.T)
+    return normals
+
+
+def _cross(u: FloatArray, v: FloatArray, out: FloatArray) -> None:
+    # np.cross's products on (3, m) coordinate rows, written out: the same bits without its
+    # broadcasting set-up (~25 %).
+    np.subtract(u[1] * v[2], u[2] * v[1], out=out[0])
+    np.subtract(u[2] * v[0], u[0] * v[2], out=out[1])
+    np.subtract(u[0] * v[1], u[1] * v[0], out=out[2])
 
 
 def triangle_areas(tri: FloatArray) -> FloatArray:

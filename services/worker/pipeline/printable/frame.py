@@ -14,7 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from services.worker.pipeline.checks import check_shape
-from services.worker.pipeline.geometry.mesh import triangle_areas
+from services.worker.pipeline.geometry.mesh import corner_normals, face_corners
 from services.worker.pipeline.geometry.transform import affine
 from services.worker.pipeline.params import PrintParams
 from services.worker.pipeline.types import BoolArray, FloatArray, IntArray
@@ -56,9 +56,9 @@ def ground_frame(
         Homogeneous map; origin at the plane's robust centroid.  ``det < 0`` (the camera frame is
         left-handed).
     """
-    tri = vertices[faces]  # (m, 3, 3)
-    centroids = (tri[:, 0] + tri[:, 1] + tri[:, 2]) / 3.0  # = tri.mean(axis=1), bit for bit, 3× faster
-    areas = triangle_areas(tri)
+    a, b, c = face_corners(vertices, faces)  # (3, m) each
+    centroids = (a + b + c) / 3.0  # (3, m); = vertices[faces].mean(axis=1).T, bit for bit, 3× faster
+    areas = 0.5 * np.linalg.norm(corner_normals(a, b, c), axis=1)  # = triangle_areas, bit for bit
     if not np.isfinite(areas).all() or areas.sum() <= 0:
         raise DegenerateGeometryError("mesh has zero surface area", faces=int(faces.shape[0]))
     centre, normal = _robust_plane(centroids, areas, params)
@@ -74,7 +74,7 @@ def ground_frame(
         up_axis = up_axis / norm
         # A mast camera may sit below the terrain's centroid (a hillside ahead), but it always sees
         # some ground beneath it: if nearly all of the surface lies above the camera, up is flipped.
-        heights = centroids @ up_axis  # (m,) height above the camera, metres
+        heights = up_axis @ centroids  # (m,) height above the camera, metres
         if np.percentile(heights, 2.0) > 0.0:
             raise InputError(
                 "up points away from the camera (the camera would be below all of the terrain); pass "
@@ -93,32 +93,45 @@ def ground_frame(
 
 
 def _robust_plane(points: FloatArray, weights: FloatArray, params: PrintParams) -> tuple[FloatArray, FloatArray]:
+    """Robust centre and normal of (3, m) points (coordinate rows) with (m,) weights."""
     w = weights / weights.sum()
-    centre = w @ points
+    centre = points @ w
     normal = np.array([0.0, 1.0, 0.0])
-    # The same operations as d = points − centre, (d · w).T @ d, |d @ n| and the Cauchy weights,
-    # written into buffers reused across the rounds (allocation was half of each round).
-    d, weighted = np.empty_like(points), np.empty_like(points)
+    # The same operations as d = points − centre, (d · w) @ d.T, |n @ d| and the Cauchy weights,
+    # written into buffers reused across the rounds (allocation was half of each round).  The
+    # buffers keep the points' memory order ((m, 3) rows): BLAS rounds a product by its layout.
+    d, weighted = np.empty_like(points), np.empty_like(points)  # empty_like keeps the order
     scaled = np.empty_like(weights)
     for _ in range(params.ground_iterations):
-        centre = (w @ points) / w.sum()
-        np.subtract(points, centre, out=d)
-        np.multiply(d, w[:, None], out=weighted)
-        cov = weighted.T @ d
+        centre = (points @ w) / w.sum()
+        np.subtract(points, centre[:, None], out=d)
+        np.multiply(d, w, out=weighted)
+        cov = weighted @ d.T
         _, vecs = np.linalg.eigh(cov)
         normal = vecs[:, 0]
-        residual = np.abs(d @ normal)
-        sigma = 1.4826 * float(np.median(residual))
+        residual = np.abs(normal @ d)
+        sigma = 1.4826 * _median(residual)
         if sigma <= 0:
             break
         np.divide(residual, params.ground_cauchy_scale * sigma, out=scaled)
         np.square(scaled, out=scaled)
         scaled += 1.0
         w = np.divide(weights, scaled)
-    spread = np.linalg.eigvalsh(((points - centre) * (weights / weights.sum())[:, None]).T @ (points - centre))
+    offset = points - centre[:, None]
+    spread = np.linalg.eigvalsh((offset * (weights / weights.sum())) @ offset.T)
     if spread[1] <= 1e-12 * max(spread[2], 1e-300):
         raise DegenerateGeometryError("surface is a line or a point: no ground plane", eigenvalues=spread.tolist())
     return centre, normal
+
+
+def _median(values: FloatArray) -> float:
+    """``np.median`` of finite values, bit for bit: one selection instead of its two-point partition."""
+    half = values.size // 2
+    part = np.partition(values, half)
+    if values.size % 2:
+        return float(part[half])
+    # Every value before the half-th order statistic is ≤ it: the largest of them is the one below.
+    return float((part[:half].max() + part[half]) / 2.0)
 
 
 def _tangent(vector: FloatArray, normal: FloatArray) -> FloatArray:
