@@ -4,8 +4,10 @@ Owns face connectivity (:func:`face_components`, :func:`component_summary`,
 :func:`largest_component`), edge topology (:func:`edge_report`, :func:`edge_topology`) and the
 triangle integrals that the routes, the preview, the exporters and the metrics share
 (:func:`triangle_normals`, :func:`triangle_areas`, :func:`signed_volume`,
-:func:`terrain_inferred_fraction`; :func:`face_corners` and :func:`corner_normals` give the same
-numbers from coordinate rows, faster).  A leaf: numpy and scipy only.
+:func:`terrain_inferred_fraction`).  A leaf: numpy and scipy only.
+
+:func:`face_corners` and :func:`corner_normals` give the corners and normals of a mesh's faces
+without the (m, 3, 3) gather, the same numbers faster.
 """
 
 from __future__ import annotations
@@ -23,11 +25,11 @@ from shared.errors import DegenerateGeometryError
 __all__ = [
     "component_summary",
     "corner_normals",
+    "face_corners",
     "EdgeReport",
     "edge_report",
     "edge_topology",
     "face_components",
-    "face_corners",
     "largest_component",
     "signed_volume",
     "terrain_inferred_fraction",
