@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import zipfile
 from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 from xml.sax.saxutils import escape, quoteattr
@@ -133,16 +134,16 @@ def write_printable_files(
     header, metadata : OBJ comment lines and 3MF metadata.
     """
     written = []
-    # OBJ and 3MF write the same coordinates to 5 decimals: their digits are computed once.
-    coords = _coordinate_digits(printed) if {OutputFormat.obj, OutputFormat.threemf} <= set(formats) else None
+    # OBJ and 3MF write the same coordinates and vertex indices: their digits are computed once.
+    text = _mesh_text(printed) if {OutputFormat.obj, OutputFormat.threemf} <= set(formats) else None
     for fmt in formats:
         path = out_dir / f"printable.{fmt.value}"
         if fmt is OutputFormat.stl:
             write_stl(path, printed)
         elif fmt is OutputFormat.obj:
-            _write_obj(path, printed, header, None, coords)
+            _write_obj(path, printed, header, None, text)
         else:
-            _write_3mf(path, printed, metadata, coords)
+            _write_3mf(path, printed, metadata, text)
         written.append(path.name)
     return written
 
@@ -223,8 +224,9 @@ def write_stl(path: str | Path, mesh: Mesh) -> None:
     record = np.dtype([("normal", "<f4", 3), ("tri", "<f4", (3, 3)), ("attr", "<u2")])
     data = np.empty(mesh.n_faces, dtype=record)
     data["normal"] = normals
-    # Cast once per vertex, then gather: the same float32 corners as casting (m, 3, 3) float64.
-    data["tri"] = mesh.vertices.astype(np.float32)[mesh.faces]
+    # Cast once per vertex, then gather rows (take along axis 0, ~2× faster than fancy indexing):
+    # the same float32 corners as casting (m, 3, 3) float64.
+    data["tri"] = mesh.vertices.astype(np.float32).take(mesh.faces, axis=0)
     data["attr"] = 0
     header = b"marsprint binary STL".ljust(80, b" ")
     with open(path, "wb") as fh:
@@ -251,13 +253,16 @@ def write_obj(
 
 
 def _write_obj(
-    path: str | Path, mesh: Mesh, header_lines: Sequence[str], colors: np.ndarray | None, coords: list[Digits] | None
+    path: str | Path, mesh: Mesh, header_lines: Sequence[str], colors: np.ndarray | None, text: _MeshText | None
 ) -> None:
     rgb = (vertex_colors(mesh) if colors is None else np.asarray(colors)) / 255.0
-    x, y, z = _coordinate_digits(mesh) if coords is None else coords
+    text = _mesh_text(mesh) if text is None else text
+    x, y, z = text.coords
     lines = [f"# {part}".rstrip() for line in header_lines for part in str(line).splitlines() or [""]]
-    lines.append(f"# vertices {mesh.n_vertices}, faces {mesh.n_faces}; colour: observed "
-                 f"{OBSERVED_RGB}, inferred {INFERRED_RGB}" + ("" if mesh.plinth is None else f", plinth {PLINTH_RGB}"))
+    lines.append(
+        f"# vertices {mesh.n_vertices}, faces {mesh.n_faces}; colour: observed "
+        f"{OBSERVED_RGB}, inferred {INFERRED_RGB}" + ("" if mesh.plinth is None else f", plinth {PLINTH_RGB}")
+    )
     with open(path, "wb") as fh:
         fh.write(("\n".join(lines) + "\n").encode("utf-8"))
         fh.write(
@@ -268,7 +273,11 @@ def _write_obj(
         )
         if mesh.n_faces:
             f = mesh.faces + 1
-            fh.write(_text_table(["f ", " ", " ", "\n"], [(f[:, 0], 0), (f[:, 1], 0), (f[:, 2], 0)]))
+            fh.write(
+                _text_table(
+                    ["f ", " ", " ", "\n"], [text.indices(f[:, 0]), text.indices(f[:, 1]), text.indices(f[:, 2])]
+                )
+            )
 
 
 def write_3mf(path: str | Path, mesh: Mesh, *, metadata: Mapping[str, str] | None = None) -> None:
@@ -291,9 +300,7 @@ def write_3mf(path: str | Path, mesh: Mesh, *, metadata: Mapping[str, str] | Non
     _write_3mf(path, mesh, metadata, None)
 
 
-def _write_3mf(
-    path: str | Path, mesh: Mesh, metadata: Mapping[str, str] | None, coords: list[Digits] | None
-) -> None:
+def _write_3mf(path: str | Path, mesh: Mesh, metadata: Mapping[str, str] | None, text: _MeshText | None) -> None:
     _require_faces(mesh)
     meta_xml = []
     for key, value in (metadata or {}).items():
@@ -307,11 +314,13 @@ def _write_3mf(
         material[mesh.plinth[mesh.faces].any(axis=1)] = 2
         plinth_base = '<base name="plinth" displaycolor="#{:02X}{:02X}{:02X}FF"/>'.format(*PLINTH_RGB)
     f = mesh.faces
-    x, y, z = _coordinate_digits(mesh) if coords is None else coords
+    text = _mesh_text(mesh) if text is None else text
+    x, y, z = text.coords
     head = (
         '<?xml version="1.0" encoding="UTF-8"?>\n'
         f'<model unit="millimeter" xml:lang="en-US" xmlns="{_3MF_CORE}" xmlns:marsprint="{_MARSPRINT_NS}">\n'
-        + "".join(meta_xml) + "\n<resources>\n"
+        + "".join(meta_xml)
+        + "\n<resources>\n"
         f'<basematerials id="1"><base name="observed" displaycolor="{observed_hex}"/>'
         f'<base name="inferred" displaycolor="{inferred_hex}"/>{plinth_base}</basematerials>\n'
         '<object id="2" type="model" pid="1" pindex="0"><mesh>\n<vertices>\n'
@@ -323,7 +332,7 @@ def _write_3mf(
             b"</vertices>\n<triangles>\n",
             _text_table(
                 ['<triangle v1="', '" v2="', '" v3="', '" pid="1" p1="', '"/>\n'],
-                [(f[:, 0], 0), (f[:, 1], 0), (f[:, 2], 0), (material, 0)],
+                [text.indices(f[:, 0]), text.indices(f[:, 1]), text.indices(f[:, 2]), text.indices(material)],
             ),
             b'</triangles>\n</mesh></object>\n</resources>\n<build><item objectid="2"/></build>\n</model>\n',
         ]
@@ -373,7 +382,8 @@ def write_ply_mesh(path: str | Path, mesh: Mesh, *, colors: np.ndarray | None = 
         "ply\nformat binary_little_endian 1.0\ncomment marsprint mesh; "
         + ("red = observed, blue-grey = inferred" if colors is None else "colours: height sigma ramp")
         + f"\nelement vertex {mesh.n_vertices}\nproperty float x\nproperty float y\nproperty float z\n"
-        "property uchar red\nproperty uchar green\nproperty uchar blue\n" + extra
+        "property uchar red\nproperty uchar green\nproperty uchar blue\n"
+        + extra
         + f"element face {mesh.n_faces}\nproperty list uchar int vertex_indices\nend_header\n"
     )
     with open(path, "wb") as fh:
@@ -444,10 +454,26 @@ def _require_faces(mesh: Mesh) -> None:
 Digits = npt.NDArray[np.uint8]
 
 
-def _coordinate_digits(mesh: Mesh) -> list[Digits]:
-    """The x, y, z digits of a mesh's vertices to 5 decimals (0.01 µm in millimetres), as OBJ and 3MF write them."""
+@dataclass(frozen=True)
+class _MeshText:
+    """The digits OBJ and 3MF share: vertex coordinates and vertex indices.
+
+    Coordinates to 5 decimals (0.01 µm in millimetres); indices for faces 0-based in 3MF,
+    1-based in OBJ (and the 3MF material numbers).
+    """
+
+    coords: list[Digits]  # x, y, z
+    numbers: Digits  # (w, n + 1): the digits of 0 .. n for a mesh of n vertices
+
+    def indices(self, values: np.ndarray) -> Digits:
+        """Return the digits of integers in 0 .. n: columns of the table, not a pass per digit place."""
+        digits: Digits = self.numbers.take(values, axis=1)
+        return digits
+
+
+def _mesh_text(mesh: Mesh) -> _MeshText:
     v = mesh.vertices
-    return [_number_ascii(v[:, k], 5) for k in range(3)]
+    return _MeshText([_number_ascii(v[:, k], 5) for k in range(3)], _number_ascii(np.arange(mesh.n_vertices + 1), 0))
 
 
 def _text_table(parts: Sequence[str], columns: Sequence[tuple[np.ndarray, int] | Digits]) -> bytes:
@@ -485,7 +511,7 @@ def _literal(text: str, n: int) -> np.ndarray:
 
 def _number_ascii(values: np.ndarray, decimals: int) -> Digits:
     """(n,) numbers → (w, n) uint8: column j holds number j's ASCII, right-aligned, 0-padded above."""
-    scaled = np.abs(values.astype(np.float64)) * 10.0**decimals
+    scaled = np.abs(np.asarray(values, dtype=np.float64)) * 10.0**decimals
     if scaled.size and not (np.isfinite(scaled).all() and scaled.max() < 2.0**63):
         raise InputError("cannot write non-finite or huge coordinates as text")
     rounded = np.rint(scaled)

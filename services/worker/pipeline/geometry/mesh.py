@@ -132,8 +132,11 @@ def signed_volume(vertices: FloatArray, faces: IntArray) -> float:
     volume : float
         Cubic units of ``vertices``; meaningful for a closed mesh.
     """
-    tri = vertices[faces]
-    return float(np.einsum("ij,ij->i", tri[:, 0], np.cross(tri[:, 1], tri[:, 2])).sum() / 6.0)
+    a, b, c = face_corners(vertices, faces)
+    cross: FloatArray = np.empty((faces.shape[0], 3))
+    _cross(b, c, cross.T)  # = np.cross(b.T, c.T), bit for bit
+    # a.T is (m, 3) C-ordered: the same einsum kernel, so the same per-face bits, as on vertices[faces][:, 0].
+    return float(np.einsum("ij,ij->i", a.T, cross).sum() / 6.0)
 
 
 def face_components(faces: IntArray, n_vertices: int, *, shared: str = "vertex") -> IntArray:
