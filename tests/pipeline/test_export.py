@@ -24,6 +24,7 @@ from services.worker.pipeline.export import (
     write_obj,
     write_ply_mesh,
     write_ply_points,
+    write_png,
     write_stl,
 )
 from services.worker.pipeline.printable.solid import heightfield_solid
@@ -173,3 +174,21 @@ def test_colorize_and_png(tmp_path: Path) -> None:
 def test_cv2_colormap_is_available() -> None:
     # write_disparity_png relies on OpenCV's turbo map (OpenCV ≥ 4.1).
     assert hasattr(cv2, "COLORMAP_TURBO")
+
+
+@pytest.mark.parametrize("shape", [(1, 1), (37, 53), (64, 3)])
+def test_write_png_decodes_to_the_same_pixels(shape: tuple[int, int], tmp_path: Path) -> None:
+    rgb = np.random.default_rng(shape[0]).integers(0, 256, size=(*shape, 3), dtype=np.uint8)
+    write_png(tmp_path / "image.png", rgb)
+    with Image.open(tmp_path / "image.png") as image:
+        assert image.mode == "RGB" and image.size == (shape[1], shape[0])
+        np.testing.assert_array_equal(np.asarray(image), rgb)
+    # An independent decoder (OpenCV's libpng) reads the same pixels, checksums included.
+    np.testing.assert_array_equal(cv2.imread(str(tmp_path / "image.png"))[:, :, ::-1], rgb)
+
+
+def test_exception_write_png_needs_an_rgb_image(tmp_path: Path) -> None:
+    from shared.errors import InputShapeError
+
+    with pytest.raises(InputShapeError):
+        write_png(tmp_path / "grey.png", np.zeros((4, 4), dtype=np.uint8))

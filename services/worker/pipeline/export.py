@@ -8,7 +8,9 @@ Python formatting).
 
 from __future__ import annotations
 
+import struct
 import zipfile
+import zlib
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -34,6 +36,7 @@ __all__ = [
     "write_obj",
     "write_ply_mesh",
     "write_ply_points",
+    "write_png",
     "colorize_disparity",
     "write_dem_geotiff",
     "write_disparity_png",
@@ -187,10 +190,33 @@ def colorize_disparity(disparity: npt.NDArray[np.floating]) -> npt.NDArray[np.ui
 
 def write_disparity_png(path: str | Path, disparity: npt.NDArray[np.floating]) -> None:
     """Write :func:`colorize_disparity` of ``disparity`` as an 8-bit RGB PNG at ``path``."""
-    from PIL import Image
+    write_png(path, colorize_disparity(disparity))
 
-    # Level 1: a quarter of the default level's encoding time, for a slightly larger file.
-    Image.fromarray(colorize_disparity(disparity)).save(Path(path), format="PNG", compress_level=1)
+
+def write_png(path: str | Path, rgb: npt.NDArray[np.uint8]) -> None:
+    """Write an 8-bit RGB image as a PNG: rows unfiltered, deflated at level 1.
+
+    Pillow's encoder tries five row filters per row before deflating, which was half its time
+    on the preview and the disparity map; unfiltered rows at level 1 decode to the same pixels
+    in ~half the time, in a file of about the same size (a few % either way).
+
+    Parameters
+    ----------
+    path : str or Path
+    rgb : (H, W, 3) uint8
+    """
+    check_shape(rgb, ("H", "W", 3), "rgb")
+    h, w = rgb.shape[:2]
+    raw = np.empty((h, 1 + 3 * w), dtype=np.uint8)  # each row: filter type 0 (none), then its pixels
+    raw[:, 0] = 0
+    raw[:, 1:] = rgb.reshape(h, 3 * w)
+    header = struct.pack(">IIBBBBB", w, h, 8, 2, 0, 0, 0)  # 8-bit truecolour, deflate, no interlace
+    with open(path, "wb") as fh:
+        fh.write(b"\x89PNG\r\n\x1a\n")
+        for tag, data in ((b"IHDR", header), (b"IDAT", zlib.compress(raw.data, 1)), (b"IEND", b"")):
+            fh.write(struct.pack(">I", len(data)) + tag)
+            fh.write(data)
+            fh.write(struct.pack(">I", zlib.crc32(data, zlib.crc32(tag))))
 
 
 def vertex_colors(mesh: Mesh) -> np.ndarray:

@@ -19,7 +19,7 @@ import numpy as np
 import numpy.typing as npt
 from PIL import Image, ImageDraw
 
-from services.worker.pipeline.export import INFERRED_RGB, OBSERVED_RGB, PLINTH_RGB
+from services.worker.pipeline.export import INFERRED_RGB, OBSERVED_RGB, PLINTH_RGB, write_png
 from services.worker.pipeline.geometry.mesh import terrain_inferred_fraction
 from services.worker.pipeline.geometry.raster import top_faces
 from services.worker.pipeline.types import BoolArray, FloatArray, IntArray, Mesh
@@ -114,8 +114,7 @@ def render_preview(
         (0.01 * width + 0.4 * font_px, 0.99 * height - 0.4 * font_px),
     )
     _scale_bar(draw, px_per_mm, width, height, small, 0.85 * font_px)
-    # Level 1: a quarter of the default level's encoding time, for a slightly larger file.
-    canvas.save(Path(path), format="PNG", compress_level=1)
+    write_png(path, np.asarray(canvas))
 
 
 def _view_basis() -> tuple[FloatArray, FloatArray, FloatArray]:
