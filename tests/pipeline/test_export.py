@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import re
 import zipfile
 from pathlib import Path
 from typing import Any
@@ -24,7 +23,6 @@ from services.worker.pipeline.export import (
     write_obj,
     write_ply_mesh,
     write_ply_points,
-    write_png,
     write_stl,
 )
 from services.worker.pipeline.printable.solid import heightfield_solid
@@ -135,26 +133,6 @@ def test_3mf_is_deterministic(tmp_path, solid):
     assert (tmp_path / "a.3mf").read_bytes() == (tmp_path / "b.3mf").read_bytes()
 
 
-@pytest.mark.parametrize("seed", range(5))
-def test_text_table_formats_as_printf_would(seed: int) -> None:
-    from services.worker.pipeline.export import _text_table
-
-    rng = np.random.default_rng(seed)
-    scale = 10.0 ** rng.integers(-3, 5)
-    v = (rng.random((2000, 3)) - 0.3) * scale
-    ints = rng.integers(0, 10 ** rng.integers(1, 9), (2000, 2))
-    got = _text_table(
-        ["v ", " ", " ", " i=", ",", "\n"],
-        [(v[:, 0], 5), (v[:, 1], 4), (v[:, 2], 1), (ints[:, 0], 0), (ints[:, 1], 0)],
-    ).decode("ascii")
-    rows = [(*v[k], *ints[k]) for k in range(len(v))]
-    # printf writes "-0.0" for tiny negatives; the table writes an unsigned zero.
-    printf = "".join("v %.5f %.4f %.1f i=%d,%d\n" % r for r in rows)  # noqa: UP031 (printf is the reference)
-    want = re.sub(r"-(0\.0+)(?=[ \n])", r"\1", printf)
-    assert got == want
-    assert _text_table(["x"], []) == b""
-
-
 def test_colorize_and_png(tmp_path: Path) -> None:
     d = np.tile(np.linspace(1, 50, 32, dtype=np.float32), (8, 1))
     d[:, :4] = np.nan
@@ -174,21 +152,3 @@ def test_colorize_and_png(tmp_path: Path) -> None:
 def test_cv2_colormap_is_available() -> None:
     # write_disparity_png relies on OpenCV's turbo map (OpenCV ≥ 4.1).
     assert hasattr(cv2, "COLORMAP_TURBO")
-
-
-@pytest.mark.parametrize("shape", [(1, 1), (37, 53), (64, 3)])
-def test_write_png_decodes_to_the_same_pixels(shape: tuple[int, int], tmp_path: Path) -> None:
-    rgb = np.random.default_rng(shape[0]).integers(0, 256, size=(*shape, 3), dtype=np.uint8)
-    write_png(tmp_path / "image.png", rgb)
-    with Image.open(tmp_path / "image.png") as image:
-        assert image.mode == "RGB" and image.size == (shape[1], shape[0])
-        np.testing.assert_array_equal(np.asarray(image), rgb)
-    # An independent decoder (OpenCV's libpng) reads the same pixels, checksums included.
-    np.testing.assert_array_equal(cv2.imread(str(tmp_path / "image.png"))[:, :, ::-1], rgb)
-
-
-def test_exception_write_png_needs_an_rgb_image(tmp_path: Path) -> None:
-    from shared.errors import InputShapeError
-
-    with pytest.raises(InputShapeError):
-        write_png(tmp_path / "grey.png", np.zeros((4, 4), dtype=np.uint8))

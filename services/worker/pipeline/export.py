@@ -3,16 +3,13 @@
 Observed vertices are written in a warm Mars tone and inferred ones in a blue-grey, so a viewer
 (or :func:`load_mesh`) can tell measured terrain from reconstruction.  Large text blocks (OBJ
 lines, 3MF vertices) are formatted as ASCII digits computed on whole arrays (no per-number
-Python formatting).
+Python formatting) by :mod:`~services.worker.pipeline.encode`, which also writes the PNGs.
 """
 
 from __future__ import annotations
 
-import struct
 import zipfile
-import zlib
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 from xml.sax.saxutils import escape, quoteattr
@@ -21,6 +18,7 @@ import numpy as np
 import numpy.typing as npt
 
 from services.worker.pipeline.checks import check_shape
+from services.worker.pipeline.encode import MeshText, mesh_text, text_table, write_png
 from services.worker.pipeline.types import FloatArray, Mesh
 from shared.errors import DegenerateGeometryError, InputError
 from shared.schemas import OutputFormat
@@ -36,7 +34,6 @@ __all__ = [
     "write_obj",
     "write_ply_mesh",
     "write_ply_points",
-    "write_png",
     "colorize_disparity",
     "write_dem_geotiff",
     "write_disparity_png",
@@ -138,15 +135,15 @@ def write_printable_files(
     """
     written = []
     # OBJ and 3MF write the same coordinates and vertex indices: their digits are computed once.
-    text = _mesh_text(printed) if {OutputFormat.obj, OutputFormat.threemf} <= set(formats) else None
+    text = mesh_text(printed) if {OutputFormat.obj, OutputFormat.threemf} <= set(formats) else None
     for fmt in formats:
         path = out_dir / f"printable.{fmt.value}"
         if fmt is OutputFormat.stl:
             write_stl(path, printed)
         elif fmt is OutputFormat.obj:
-            _write_obj(path, printed, header, None, text)
+            write_obj(path, printed, header_lines=header, text=text)
         else:
-            _write_3mf(path, printed, metadata, text)
+            write_3mf(path, printed, metadata=metadata, text=text)
         written.append(path.name)
     return written
 
@@ -193,32 +190,6 @@ def write_disparity_png(path: str | Path, disparity: npt.NDArray[np.floating]) -
     write_png(path, colorize_disparity(disparity))
 
 
-def write_png(path: str | Path, rgb: npt.NDArray[np.uint8]) -> None:
-    """Write an 8-bit RGB image as a PNG: rows unfiltered, deflated at level 1.
-
-    Pillow's encoder tries five row filters per row before deflating, which was half its time
-    on the preview and the disparity map; unfiltered rows at level 1 decode to the same pixels
-    in ~half the time, in a file of about the same size (a few % either way).
-
-    Parameters
-    ----------
-    path : str or Path
-    rgb : (H, W, 3) uint8
-    """
-    check_shape(rgb, ("H", "W", 3), "rgb")
-    h, w = rgb.shape[:2]
-    raw = np.empty((h, 1 + 3 * w), dtype=np.uint8)  # each row: filter type 0 (none), then its pixels
-    raw[:, 0] = 0
-    raw[:, 1:] = rgb.reshape(h, 3 * w)
-    header = struct.pack(">IIBBBBB", w, h, 8, 2, 0, 0, 0)  # 8-bit truecolour, deflate, no interlace
-    with open(path, "wb") as fh:
-        fh.write(b"\x89PNG\r\n\x1a\n")
-        for tag, data in ((b"IHDR", header), (b"IDAT", zlib.compress(raw.data, 1)), (b"IEND", b"")):
-            fh.write(struct.pack(">I", len(data)) + tag)
-            fh.write(data)
-            fh.write(struct.pack(">I", zlib.crc32(data, zlib.crc32(tag))))
-
-
 def vertex_colors(mesh: Mesh) -> np.ndarray:
     """Per-vertex sRGB colours from the observed flags.
 
@@ -262,7 +233,12 @@ def write_stl(path: str | Path, mesh: Mesh) -> None:
 
 
 def write_obj(
-    path: str | Path, mesh: Mesh, *, header_lines: Sequence[str] = (), colors: np.ndarray | None = None
+    path: str | Path,
+    mesh: Mesh,
+    *,
+    header_lines: Sequence[str] = (),
+    colors: np.ndarray | None = None,
+    text: MeshText | None = None,
 ) -> None:
     """Write a Wavefront OBJ with per-vertex colours (``v x y z r g b``, colours in 0..1).
 
@@ -274,15 +250,12 @@ def write_obj(
         Written first as ``#`` comments (credit line, job id, …); newlines inside are split.
     colors : (n, 3) uint8, optional
         Vertex colours; default :func:`vertex_colors` (observed / inferred).
+    text : MeshText, optional
+        The mesh's digits, when already computed (:func:`write_printable_files` shares them
+        with the 3MF).
     """
-    _write_obj(path, mesh, header_lines, colors, None)
-
-
-def _write_obj(
-    path: str | Path, mesh: Mesh, header_lines: Sequence[str], colors: np.ndarray | None, text: _MeshText | None
-) -> None:
     rgb = (vertex_colors(mesh) if colors is None else np.asarray(colors)) / 255.0
-    text = _mesh_text(mesh) if text is None else text
+    text = mesh_text(mesh) if text is None else text
     x, y, z = text.coords
     lines = [f"# {part}".rstrip() for line in header_lines for part in str(line).splitlines() or [""]]
     lines.append(
@@ -292,7 +265,7 @@ def _write_obj(
     with open(path, "wb") as fh:
         fh.write(("\n".join(lines) + "\n").encode("utf-8"))
         fh.write(
-            _text_table(
+            text_table(
                 ["v ", " ", " ", " ", " ", " ", "\n"],
                 [x, y, z, (rgb[:, 0], 4), (rgb[:, 1], 4), (rgb[:, 2], 4)],
             )
@@ -300,13 +273,15 @@ def _write_obj(
         if mesh.n_faces:
             f = mesh.faces + 1
             fh.write(
-                _text_table(
+                text_table(
                     ["f ", " ", " ", "\n"], [text.indices(f[:, 0]), text.indices(f[:, 1]), text.indices(f[:, 2])]
                 )
             )
 
 
-def write_3mf(path: str | Path, mesh: Mesh, *, metadata: Mapping[str, str] | None = None) -> None:
+def write_3mf(
+    path: str | Path, mesh: Mesh, *, metadata: Mapping[str, str] | None = None, text: MeshText | None = None
+) -> None:
     """Write a 3MF package (core spec, millimetres) with observed/inferred base materials.
 
     Parameters
@@ -317,16 +292,14 @@ def write_3mf(path: str | Path, mesh: Mesh, *, metadata: Mapping[str, str] | Non
     metadata : mapping of str to str, optional
         Model metadata.  The core names (Title, Designer, Description, Copyright, LicenseTerms,
         …) are written as-is; any other key is written in the ``marsprint:`` namespace.
+    text : MeshText, optional
+        The mesh's digits, when already computed (shared with the OBJ).
 
     Notes
     -----
     Each triangle takes the "inferred" material when any of its vertices is inferred, so
     reconstructed regions are never shown as measured.
     """
-    _write_3mf(path, mesh, metadata, None)
-
-
-def _write_3mf(path: str | Path, mesh: Mesh, metadata: Mapping[str, str] | None, text: _MeshText | None) -> None:
     _require_faces(mesh)
     meta_xml = []
     for key, value in (metadata or {}).items():
@@ -340,7 +313,7 @@ def _write_3mf(path: str | Path, mesh: Mesh, metadata: Mapping[str, str] | None,
         material[mesh.plinth[mesh.faces].any(axis=1)] = 2
         plinth_base = '<base name="plinth" displaycolor="#{:02X}{:02X}{:02X}FF"/>'.format(*PLINTH_RGB)
     f = mesh.faces
-    text = _mesh_text(mesh) if text is None else text
+    text = mesh_text(mesh) if text is None else text
     x, y, z = text.coords
     head = (
         '<?xml version="1.0" encoding="UTF-8"?>\n'
@@ -354,9 +327,9 @@ def _write_3mf(path: str | Path, mesh: Mesh, metadata: Mapping[str, str] | None,
     model = b"".join(
         [
             head.encode("utf-8"),
-            _text_table(['<vertex x="', '" y="', '" z="', '"/>\n'], [x, y, z]),
+            text_table(['<vertex x="', '" y="', '" z="', '"/>\n'], [x, y, z]),
             b"</vertices>\n<triangles>\n",
-            _text_table(
+            text_table(
                 ['<triangle v1="', '" v2="', '" v3="', '" pid="1" p1="', '"/>\n'],
                 [text.indices(f[:, 0]), text.indices(f[:, 1]), text.indices(f[:, 2]), text.indices(material)],
             ),
@@ -474,95 +447,3 @@ def load_mesh(path: str | Path) -> Mesh:
 def _require_faces(mesh: Mesh) -> None:
     if mesh.n_faces == 0:
         raise DegenerateGeometryError("cannot write a mesh file without faces", vertices=mesh.n_vertices)
-
-
-#: A column's ASCII digits from :func:`_number_ascii`: (w, n) uint8, right-aligned, 0-padded above.
-Digits = npt.NDArray[np.uint8]
-
-
-@dataclass(frozen=True)
-class _MeshText:
-    """The digits OBJ and 3MF share: vertex coordinates and vertex indices.
-
-    Coordinates to 5 decimals (0.01 µm in millimetres); indices for faces 0-based in 3MF,
-    1-based in OBJ (and the 3MF material numbers).
-    """
-
-    coords: list[Digits]  # x, y, z
-    numbers: Digits  # (w, n + 1): the digits of 0 .. n for a mesh of n vertices
-
-    def indices(self, values: np.ndarray) -> Digits:
-        """Return the digits of integers in 0 .. n: columns of the table, not a pass per digit place."""
-        digits: Digits = self.numbers.take(values, axis=1)
-        return digits
-
-
-def _mesh_text(mesh: Mesh) -> _MeshText:
-    v = mesh.vertices
-    return _MeshText([_number_ascii(v[:, k], 5) for k in range(3)], _number_ascii(np.arange(mesh.n_vertices + 1), 0))
-
-
-def _text_table(parts: Sequence[str], columns: Sequence[tuple[np.ndarray, int] | Digits]) -> bytes:
-    """Format rows ``parts[0] c0 parts[1] c1 … parts[k]`` as ASCII, all rows at once.
-
-    Each column ``(values (n,), decimals)`` is written as ``%.{decimals}f`` would (``decimals``
-    0: an integer), shortest form; a value that rounds to zero is written unsigned.  A column may
-    also be given as its :data:`Digits` already (a column two files share).  Digits are
-    computed on whole columns (one vectorised pass per digit place) instead of by Python's
-    ``%`` per number, which made text formatting most of the export stage (3–4× faster).
-
-    Returns
-    -------
-    bytes
-        The rows, concatenated.
-    """
-    if len(parts) != len(columns) + 1:
-        raise ValueError("need one more literal part than columns")
-    digits = [c if isinstance(c, np.ndarray) else _number_ascii(np.asarray(c[0]), c[1]) for c in columns]
-    n = int(digits[0].shape[1]) if digits else 0
-    if n == 0:
-        return b""
-    blocks = [_literal(parts[0], n)]
-    for column, part in zip(digits, parts[1:], strict=True):
-        blocks += [column, _literal(part, n)]
-    table = np.concatenate(blocks, axis=0)  # (width, n), 0 = padding
-    # Row-major bytes, padding dropped by bytes.translate (C, no boolean mask): ~⅓ faster.
-    return table.T.tobytes().translate(None, b"\x00")
-
-
-def _literal(text: str, n: int) -> np.ndarray:
-    raw = np.frombuffer(text.encode("ascii"), dtype=np.uint8)
-    return np.broadcast_to(raw[:, None], (raw.size, n))
-
-
-def _number_ascii(values: np.ndarray, decimals: int) -> Digits:
-    """(n,) numbers → (w, n) uint8: column j holds number j's ASCII, right-aligned, 0-padded above."""
-    scaled = np.abs(np.asarray(values, dtype=np.float64)) * 10.0**decimals
-    if scaled.size and not (np.isfinite(scaled).all() and scaled.max() < 2.0**63):
-        raise InputError("cannot write non-finite or huge coordinates as text")
-    rounded = np.rint(scaled)
-    largest = int(rounded.max()) if rounded.size else 0
-    q: npt.NDArray[np.unsignedinteger[Any]] = rounded.astype(np.uint32 if largest < 2**32 else np.uint64)
-    n_digits = max(decimals + 1, len(str(largest)))
-    width = 1 + n_digits + (1 if decimals else 0)  # sign, digits, point
-    out = np.zeros((width, q.shape[0]), dtype=np.uint8)
-    length = np.zeros(q.shape[0], dtype=np.int64)  # characters written per number
-    rest, row, ten = q, width - 1, np.asarray(10, dtype=q.dtype)
-    for place in range(n_digits):
-        if decimals and place == decimals:
-            out[row] = ord(".")
-            length += 1
-            row -= 1
-        quotient = rest // ten
-        digit = (rest - quotient * ten).astype(np.uint8) + ord("0")
-        if place <= decimals:  # decimals and the units digit are always written
-            out[row] = digit
-            length += 1
-        else:
-            present = rest > 0
-            out[row] = np.where(present, digit, 0)
-            length += present
-        rest, row = quotient, row - 1
-    negative = np.flatnonzero((values < 0) & (q > 0))
-    out[width - 1 - length[negative], negative] = ord("-")
-    return out

@@ -19,7 +19,8 @@ import numpy as np
 import numpy.typing as npt
 from PIL import Image, ImageDraw
 
-from services.worker.pipeline.export import INFERRED_RGB, OBSERVED_RGB, PLINTH_RGB, write_png
+from services.worker.pipeline.encode import write_png
+from services.worker.pipeline.export import INFERRED_RGB, OBSERVED_RGB, PLINTH_RGB
 from services.worker.pipeline.geometry.mesh import terrain_inferred_fraction
 from services.worker.pipeline.geometry.raster import top_faces
 from services.worker.pipeline.types import BoolArray, FloatArray, IntArray, Mesh
