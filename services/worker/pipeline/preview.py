@@ -83,10 +83,7 @@ def render_preview(
     if mesh.n_faces == 0:
         raise DegenerateGeometryError("cannot render a mesh without faces", vertices=mesh.n_vertices)
     image, px_per_mm = _render(mesh, width, height)
-    # In place: the same float32 operations as rint(clip(image) · 255), without three copies.
-    np.clip(image, 0.0, 1.0, out=image)
-    image *= 255.0
-    canvas = Image.fromarray(np.rint(image, out=image).astype(np.uint8), mode="RGB")
+    canvas = Image.fromarray(image, mode="RGB")
     draw = ImageDraw.Draw(canvas)
     # Type sizes as the earlier matplotlib layout: points at 100 dpi.
     font_px = max(8.0, height / 64) * _PX_PER_PT
@@ -128,8 +125,8 @@ def _view_basis() -> tuple[FloatArray, FloatArray, FloatArray]:
     return right, up, forward
 
 
-def _render(mesh: Mesh, width: int, height: int) -> tuple[FloatArray, float]:
-    """Return an (height, width, 3) float image in [0, 1] and the pixels per millimetre."""
+def _render(mesh: Mesh, width: int, height: int) -> tuple[npt.NDArray[np.uint8], float]:
+    """Return the (height, width, 3) uint8 image and the pixels per millimetre."""
     right, up, forward = _view_basis()
     verts = mesh.vertices
     sx, sy, depth = verts @ right, verts @ up, verts @ forward
@@ -174,11 +171,24 @@ def _render(mesh: Mesh, width: int, height: int) -> tuple[FloatArray, float]:
     rows = np.linspace(0.0, 1.0, h, dtype=np.float32)[:, None, None]
     top_rgb = np.array([0.11, 0.13, 0.16], dtype=np.float32)
     bottom_rgb = np.array([0.23, 0.25, 0.29], dtype=np.float32)
-    image = np.broadcast_to(top_rgb + (bottom_rgb - top_rgb) * rows, (h, w, 3)).copy()
-    image.reshape(-1, 3)[top.node] = np.clip(shaded, 0.0, 1.0)
-    if ss > 1:
-        image = image.reshape(height, ss, width, ss, 3).mean(axis=(1, 3))
-    return image, float(px / ss)
+    background = top_rgb + (bottom_rgb - top_rgb) * rows  # (h, 1, 3)
+    shaded = np.clip(shaded, 0.0, 1.0)
+    if ss == 1:
+        # Straight to 8 bits: the background converted once per row, each covered pixel once,
+        # instead of four passes over a float image (the same float32 operations per pixel).
+        image = np.broadcast_to(_to_8bit(background), (h, w, 3)).copy()
+        image.reshape(-1, 3)[top.node] = _to_8bit(shaded)
+        return image, float(px)
+    fine = np.broadcast_to(background, (h, w, 3)).copy()
+    fine.reshape(-1, 3)[top.node] = shaded
+    return _to_8bit(fine.reshape(height, ss, width, ss, 3).mean(axis=(1, 3))), float(px / ss)
+
+
+def _to_8bit(rgb: npt.NDArray[np.float32]) -> npt.NDArray[np.uint8]:
+    """rint(clip(rgb, 0, 1) · 255) as uint8, in float32."""
+    scaled = np.clip(rgb, 0.0, 1.0) * np.float32(255.0)
+    out: npt.NDArray[np.uint8] = np.rint(scaled, out=scaled).astype(np.uint8)
+    return out
 
 
 def _vertex_normals(faces: IntArray, normals: FloatArray, n_vertices: int) -> FloatArray:
