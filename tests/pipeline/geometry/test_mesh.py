@@ -116,3 +116,20 @@ def test_components_through_edges_split_pinched_pieces():
     assert set(labels[: len(f1)]) == {labels[0]} and labels[-1] != labels[0]
     with pytest.raises(ValueError, match="shared"):
         face_components(faces, len(vertices), shared="corner")
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_corner_rows_give_the_gathered_triangles_numbers_bit_for_bit(seed: int) -> None:
+    from services.worker.pipeline.geometry.mesh import corner_normals, face_corners, signed_volume
+
+    rng = np.random.default_rng(seed)
+    vertices = rng.normal(size=(500, 3)) * 10.0 ** rng.integers(-3, 4)
+    faces = rng.integers(0, 500, size=(2000, 3))
+    tri = vertices[faces]
+    a, b, c = face_corners(vertices, faces)
+    for k, corner in enumerate((a, b, c)):
+        np.testing.assert_array_equal(corner, tri[:, k].T)
+    np.testing.assert_array_equal(corner_normals(a, b, c), triangle_normals(tri))
+    # The einsum over gathered rows the volume was first written with.
+    reference = float(np.einsum("ij,ij->i", tri[:, 0], np.cross(tri[:, 1], tri[:, 2])).sum() / 6.0)
+    assert signed_volume(vertices, faces) == reference

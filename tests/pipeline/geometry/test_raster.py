@@ -36,3 +36,46 @@ def test_coverage_is_exactly_where_the_z_buffer_has_a_height(seed: int) -> None:
     origin, shape = np.array([0.0, 0.0]), (11, 9)
     heights = rasterize_top(points, faces, origin, 1.0, shape)[0]
     np.testing.assert_array_equal(rasterize_coverage(points, faces, origin, 1.0, shape), np.isfinite(heights))
+
+
+def _reference_top(points, faces, origin, cell, shape):
+    """The z-buffer by ``np.maximum.at`` over every covering pair, the last pair winning ties."""
+    from services.worker.pipeline.geometry.raster import _covering_pairs
+
+    best = np.full(shape[0] * shape[1], -np.inf)
+    face = np.full(best.size, -1)
+    pairs = list(_covering_pairs(points, faces, origin, cell, shape))
+    z = points[faces, 2]
+    for owner, node, l1, l2 in pairs:
+        zt = z[owner]
+        np.maximum.at(best, node, zt[:, 0] + l1 * (zt[:, 1] - zt[:, 0]) + l2 * (zt[:, 2] - zt[:, 0]))
+    for owner, node, l1, l2 in pairs:
+        zt = z[owner]
+        h = zt[:, 0] + l1 * (zt[:, 1] - zt[:, 0]) + l2 * (zt[:, 2] - zt[:, 0])
+        win = h == best[node]
+        face[node[win]] = owner[win]
+    return np.where(face >= 0, best, np.nan), face
+
+
+@pytest.mark.parametrize("seed", range(4))
+@pytest.mark.parametrize("chunk", [7, 4_000_000])
+def test_z_buffer_is_the_maximum_over_covering_pairs_in_any_chunking(seed: int, chunk: int, monkeypatch) -> None:
+    from services.worker.pipeline.geometry import raster
+
+    # Many overlapping layers (nodes covered up to ~10 times), some with equal heights (ties).
+    rng = np.random.default_rng(seed)
+    points = rng.uniform(-2.0, 12.0, size=(90, 3))
+    points[:, 2] = np.round(points[:, 2])  # shared heights: ties between layers
+    faces = rng.integers(0, 90, size=(150, 3))
+    origin, shape = np.array([0.0, 0.0]), (11, 9)
+    want_h, want_face = _reference_top(points, faces, origin, 1.0, shape)
+    monkeypatch.setattr(raster, "_CHUNK", chunk)
+    heights, face_index, weights = rasterize_top(points, faces, origin, 1.0, shape)
+    np.testing.assert_array_equal(heights.ravel(), want_h)
+    np.testing.assert_array_equal(face_index.ravel(), want_face)
+    top = raster.top_faces(points, faces, origin, 1.0, shape)
+    np.testing.assert_array_equal(top.node, np.flatnonzero(face_index.ravel() >= 0))
+    np.testing.assert_array_equal(top.face, face_index.ravel()[top.node])
+    np.testing.assert_array_equal(top.height, heights.ravel()[top.node])
+    np.testing.assert_array_equal(top.l1, weights.reshape(-1, 3)[top.node, 1])
+    np.testing.assert_array_equal(top.l2, weights.reshape(-1, 3)[top.node, 2])

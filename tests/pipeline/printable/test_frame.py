@@ -49,3 +49,12 @@ def test_given_up_is_honoured_on_a_hillside_rising_above_the_camera():
     # Relief along up is kept: 4.5 m of rise over the 7.5 m long side → about 72 mm at 120 mm.
     relief = result.mesh.vertices[:, 2].max() - PARAMS.base_thickness_mm
     assert relief == pytest.approx(4.5 * 120.0 / 7.5, rel=0.05)
+
+
+@pytest.mark.parametrize("n", [1, 2, 3, 10, 11, 1000, 1001])
+def test_plane_fit_median_is_numpys_bit_for_bit(n: int) -> None:
+    from services.worker.pipeline.printable.frame import _median
+
+    rng = np.random.default_rng(n)
+    for values in (rng.exponential(size=n), np.repeat(rng.exponential(size=max(n // 3, 1)), 3)[:n]):
+        assert _median(values) == float(np.median(values))
