@@ -14,9 +14,7 @@ def test_rasterize_top_interpolates_planes_exactly_and_keeps_the_top_layer():
     upper = np.column_stack([xy, 1 + 0.3 * xy[:, 0] - 0.2 * xy[:, 1]])
     faces = np.array([[0, 1, 3], [0, 3, 2]])
     points = np.concatenate([upper, upper - [0, 0, 5.0]])
-    heights, face_index, weights = rasterize_top(
-        points, np.concatenate([faces, faces + 4]), np.zeros(2), 1.0, (12, 12)
-    )
+    heights, face_index, weights = rasterize_top(points, np.concatenate([faces, faces + 4]), np.zeros(2), 1.0, (12, 12))
     ii, jj = np.mgrid[0:11, 0:11]
     assert heights[:11, :11] == pytest.approx(1 + 0.3 * jj - 0.2 * ii)
     assert np.isnan(heights[11]).all() and (face_index[:, 11] == -1).all()
