@@ -69,9 +69,7 @@ def rasterize_top(
     return best.reshape(ny, nx), best_face.reshape(ny, nx), weights.reshape(ny, nx, 3)
 
 
-def top_faces(
-    points: FloatArray, faces: IntArray, origin: FloatArray, cell: float, shape: tuple[int, int]
-) -> TopFaces:
+def top_faces(points: FloatArray, faces: IntArray, origin: FloatArray, cell: float, shape: tuple[int, int]) -> TopFaces:
     """:func:`rasterize_top` at the covered nodes only (a sparse z-buffer, e.g. of a mostly empty image).
 
     Parameters and grid as :func:`rasterize_top`; the same values at the same nodes.
