@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-import threading
 from pathlib import Path
 
 import numpy as np
@@ -133,37 +132,3 @@ def test_stage_names_are_the_ones_the_api_publishes() -> None:
 
     assert [s for s in _STAGE_START if s != "rectification"] == list(JOB_STAGES)
     assert list(_STAGE_START.values()) == sorted(_STAGE_START.values())
-
-
-def test_exception_side_by_side_stages_all_run_and_the_first_failure_in_stage_order_is_raised(
-    tmp_path: Path,
-) -> None:
-    from services.worker.pipeline.resources import StageClock
-
-    begun: list[str] = []
-    ran: list[str] = []
-    later_failed = threading.Event()
-
-    def first() -> None:
-        later_failed.wait(timeout=10)  # fails after the later stage has failed
-        ran.append("export")
-        raise InputError("export failed")
-
-    def second() -> None:
-        ran.append("metrics")
-        later_failed.set()
-        raise ValueError("metrics failed")
-
-    def third() -> str:
-        ran.append("preview")
-        return "drawn"
-
-    clock = StageClock()
-    ctx = RunContext(JobOptions(), tmp_path, progress=lambda s, f: begun.append(s))
-    with pytest.raises(InputError, match="export failed"):
-        run._side_by_side(ctx, clock, {"export": first, "metrics": second, "preview": third})
-    assert begun == ["export", "metrics", "preview"]
-    assert sorted(ran) == ["export", "metrics", "preview"]
-    # Each stage is timed; the report lists them in stage order, not in order of finishing.
-    assert list(clock.report()["stages"]) == ["export", "metrics", "preview"]
-    assert run._side_by_side(ctx, StageClock(), {"export": lambda: 1, "metrics": lambda: 2}) == [1, 2]

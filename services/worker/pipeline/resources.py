@@ -24,10 +24,6 @@ class StageClock:
         self._proc = psutil.Process()
         self._t0 = time.perf_counter()
 
-    def reserve(self, name: str) -> None:
-        """List stage ``name`` now, so the report keeps the stage order when stages overlap."""
-        self.stages.setdefault(name, {"seconds": 0.0, "peak_rss_mb": 0.0})
-
     @contextmanager
     def stage(self, name: str) -> Iterator[None]:
         """Measure the enclosed block as stage ``name`` (times add up if a name repeats)."""
@@ -48,8 +44,7 @@ class StageClock:
             stop.set()
             sampler.join()
             peak[0] = max(peak[0], self._proc.memory_info().rss)
-            self.reserve(name)
-            entry = self.stages[name]
+            entry = self.stages.setdefault(name, {"seconds": 0.0, "peak_rss_mb": 0.0})
             entry["seconds"] = round(entry["seconds"] + elapsed, 4)
             entry["peak_rss_mb"] = round(max(entry["peak_rss_mb"], peak[0] / 2**20), 1)
 

@@ -11,8 +11,6 @@ run (:class:`RunContext`).
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
-from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -160,23 +158,23 @@ def reconstruct(job: RunInput, ctx: RunContext) -> MetricsReport:
             base_thickness_mm=options.base_thickness_mm, vertical_exaggeration=options.vertical_exaggeration,
             voxel_resolution=options.voxel_resolution, footprint=options.footprint, region=options.region,
         )  # fmt: skip
-    header = report.provenance_lines(job.source, options)
-    stages = report.StageOutputs(
-        grey_l, grey_r, work_calib, job.calibration is None, match, depth_range, completed, printed, rectified
-    )
-    from services.worker.pipeline import preview
-
-    artifacts, sections, _ = _side_by_side(ctx, clock, {
-        "export": lambda: export.write_job_artifacts(
+    with _stage(ctx, clock, "export"):
+        header = report.provenance_lines(job.source, options)
+        artifacts = export.write_job_artifacts(
             ctx.out_dir, match.disparity, depth, completed.visible_points, completed.mesh, printed.mesh,
             options.formats, header=header, metadata=report.file_metadata(header),
-        ),
-        "metrics": lambda: report.measure(job, options, params.metrics, stages, (w0, h0)),
-        # The legend's inferred share: the preview measures it as the metrics do (the same function).
-        "preview": lambda: preview.render_preview(
-            printed.mesh, ctx.out_dir / "preview.png", title=report.preview_title(options, job.source)
-        ),
-    })  # fmt: skip
+        )  # fmt: skip
+    with _stage(ctx, clock, "metrics"):
+        stages = report.StageOutputs(
+            grey_l, grey_r, work_calib, job.calibration is None, match, depth_range, completed, printed, rectified
+        )
+        sections = report.measure(job, options, params.metrics, stages, (w0, h0))
+    with _stage(ctx, clock, "preview"):
+        from services.worker.pipeline import preview
+
+        title = report.preview_title(options, job.source)
+        inferred = sections["printable"]["inferred_fraction"]  # measured once, for the legend
+        preview.render_preview(printed.mesh, ctx.out_dir / "preview.png", title=title, inferred_fraction=inferred)
     result = report.assemble(sections, [*artifacts, "preview.png"], clock.report())
     report.write(ctx.out_dir / "metrics.json", result)
     ctx.progress("done", 1.0)
@@ -186,29 +184,6 @@ def reconstruct(job: RunInput, ctx: RunContext) -> MetricsReport:
 def _stage(ctx: RunContext, clock: StageClock, name: str) -> Any:
     ctx.begin(name)
     return clock.stage(name)
-
-
-def _side_by_side(ctx: RunContext, clock: StageClock, work: dict[str, Callable[[], Any]]) -> list[Any]:
-    """Run stages that only read earlier outputs at once, one thread each; their results in order.
-
-    The last three stages (files, metrics, preview) only read the printed solid and what came
-    before it, and spend their time in numpy, zlib and Pillow calls that release the GIL, so on
-    two cores they overlap instead of queueing.  Each is begun (cancellation, progress) here in
-    order and timed in its own thread: its seconds are its own wall time, overlapping the
-    others' (``total_seconds`` is the job's).  Every stage runs to its end; the first failure
-    in stage order is raised, as it would have been in sequence.
-    """
-    for name in work:
-        ctx.begin(name)
-        clock.reserve(name)
-
-    def timed(name: str, fn: Callable[[], Any]) -> Any:
-        with clock.stage(name):
-            return fn()
-
-    with ThreadPoolExecutor(max_workers=len(work), thread_name_prefix="stage") as pool:
-        futures = [pool.submit(timed, name, fn) for name, fn in work.items()]
-    return [future.result() for future in futures]
 
 
 def _rectified(
@@ -225,7 +200,9 @@ def _rectified(
         pair = rectify.rectify_pair(job.left, job.right, *job.camera_models, params=ctx.params.rectify)
     rotation = pair.rotation_cam_to_rover
     up = job.up if rotation is None else rover_up_in_print_camera(np.asarray(rotation, dtype=np.float64))
-    rectified_job = RunInput(pair.left, pair.right, pair.calib, None, up, job.source, job.ground_truth, job.scene)
+    rectified_job = RunInput(
+        pair.left, pair.right, pair.calib, None, up, job.source, job.ground_truth, job.scene
+    )
     return rectified_job, ctx.options.for_raw_frames(), (pair, job.camera_models)
 
 
