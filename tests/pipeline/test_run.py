@@ -54,9 +54,7 @@ def test_feature_reconstruct_scores_against_truth(scene: synth.SyntheticScene, t
 
 def test_feature_formats_and_voxel_route(scene: synth.SyntheticScene, tmp_path: Path) -> None:
     options = JobOptions(
-        completion=CompletionMethod.poisson,
-        print_mode=PrintMode.voxel,
-        formats=[OutputFormat.stl],
+        completion=CompletionMethod.poisson, print_mode=PrintMode.voxel, formats=[OutputFormat.stl],
         voxel_resolution=96,
     )
     report = run.reconstruct(RunInput(scene.left, scene.right, scene.calib, up=scene.up), RunContext(options, tmp_path))
