@@ -3,7 +3,7 @@
 Observed vertices are written in a warm Mars tone and inferred ones in a blue-grey, so a viewer
 (or :func:`load_mesh`) can tell measured terrain from reconstruction.  Large text blocks (OBJ
 lines, 3MF vertices) are formatted as ASCII digits computed on whole arrays (no per-number
-Python formatting).
+Python formatting) by :mod:`~services.worker.pipeline.encode`, which also writes the PNGs.
 """
 
 from __future__ import annotations
@@ -18,6 +18,7 @@ import numpy as np
 import numpy.typing as npt
 
 from services.worker.pipeline.checks import check_shape
+from services.worker.pipeline.encode import MeshText, mesh_text, text_table, write_png
 from services.worker.pipeline.types import FloatArray, Mesh
 from shared.errors import DegenerateGeometryError, InputError
 from shared.schemas import OutputFormat
@@ -133,14 +134,16 @@ def write_printable_files(
     header, metadata : OBJ comment lines and 3MF metadata.
     """
     written = []
+    # OBJ and 3MF write the same coordinates and vertex indices: their digits are computed once.
+    text = mesh_text(printed) if {OutputFormat.obj, OutputFormat.threemf} <= set(formats) else None
     for fmt in formats:
         path = out_dir / f"printable.{fmt.value}"
         if fmt is OutputFormat.stl:
             write_stl(path, printed)
         elif fmt is OutputFormat.obj:
-            write_obj(path, printed, header_lines=header)
+            write_obj(path, printed, header_lines=header, text=text)
         else:
-            write_3mf(path, printed, metadata=metadata)
+            write_3mf(path, printed, metadata=metadata, text=text)
         written.append(path.name)
     return written
 
@@ -171,22 +174,20 @@ def colorize_disparity(disparity: npt.NDArray[np.floating]) -> npt.NDArray[np.ui
     check_shape(disparity, ("H", "W"), "disparity")
     with np.errstate(invalid="ignore"):
         valid = np.isfinite(disparity) & (disparity > 0)
-    rgb = np.zeros((*disparity.shape, 3), dtype=np.uint8)
     if not valid.any():
-        return rgb
+        return np.zeros((*disparity.shape, 3), dtype=np.uint8)
     lo, hi = np.percentile(disparity[valid], [1.0, 99.0])
     scaled = np.clip((np.where(valid, disparity, lo) - lo) / max(hi - lo, 1e-6), 0.0, 1.0)
     bgr = cv2.applyColorMap(np.rint(scaled * 255.0).astype(np.uint8), cv2.COLORMAP_TURBO)
-    rgb[valid] = bgr[valid][:, ::-1]
+    # Whole-image channel swap, then invalid pixels zeroed: ~4× faster than two boolean gathers.
+    rgb: npt.NDArray[np.uint8] = cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
+    np.multiply(rgb, valid[..., None], out=rgb)
     return rgb
 
 
 def write_disparity_png(path: str | Path, disparity: npt.NDArray[np.floating]) -> None:
     """Write :func:`colorize_disparity` of ``disparity`` as an 8-bit RGB PNG at ``path``."""
-    from PIL import Image
-
-    # Level 1: a quarter of the default level's encoding time, for a slightly larger file.
-    Image.fromarray(colorize_disparity(disparity)).save(Path(path), format="PNG", compress_level=1)
+    write_png(path, colorize_disparity(disparity))
 
 
 def vertex_colors(mesh: Mesh) -> np.ndarray:
@@ -220,8 +221,9 @@ def write_stl(path: str | Path, mesh: Mesh) -> None:
     record = np.dtype([("normal", "<f4", 3), ("tri", "<f4", (3, 3)), ("attr", "<u2")])
     data = np.empty(mesh.n_faces, dtype=record)
     data["normal"] = normals
-    # Cast once per vertex, then gather: the same float32 corners as casting (m, 3, 3) float64.
-    data["tri"] = mesh.vertices.astype(np.float32)[mesh.faces]
+    # Cast once per vertex, then gather rows (take along axis 0, ~2× faster than fancy indexing):
+    # the same float32 corners as casting (m, 3, 3) float64.
+    data["tri"] = mesh.vertices.astype(np.float32).take(mesh.faces, axis=0)
     data["attr"] = 0
     header = b"marsprint binary STL".ljust(80, b" ")
     with open(path, "wb") as fh:
@@ -231,7 +233,12 @@ def write_stl(path: str | Path, mesh: Mesh) -> None:
 
 
 def write_obj(
-    path: str | Path, mesh: Mesh, *, header_lines: Sequence[str] = (), colors: np.ndarray | None = None
+    path: str | Path,
+    mesh: Mesh,
+    *,
+    header_lines: Sequence[str] = (),
+    colors: np.ndarray | None = None,
+    text: MeshText | None = None,
 ) -> None:
     """Write a Wavefront OBJ with per-vertex colours (``v x y z r g b``, colours in 0..1).
 
@@ -243,26 +250,38 @@ def write_obj(
         Written first as ``#`` comments (credit line, job id, …); newlines inside are split.
     colors : (n, 3) uint8, optional
         Vertex colours; default :func:`vertex_colors` (observed / inferred).
+    text : MeshText, optional
+        The mesh's digits, when already computed (:func:`write_printable_files` shares them
+        with the 3MF).
     """
     rgb = (vertex_colors(mesh) if colors is None else np.asarray(colors)) / 255.0
-    v = mesh.vertices
+    text = mesh_text(mesh) if text is None else text
+    x, y, z = text.coords
     lines = [f"# {part}".rstrip() for line in header_lines for part in str(line).splitlines() or [""]]
-    lines.append(f"# vertices {mesh.n_vertices}, faces {mesh.n_faces}; colour: observed "
-                 f"{OBSERVED_RGB}, inferred {INFERRED_RGB}" + ("" if mesh.plinth is None else f", plinth {PLINTH_RGB}"))
+    lines.append(
+        f"# vertices {mesh.n_vertices}, faces {mesh.n_faces}; colour: observed "
+        f"{OBSERVED_RGB}, inferred {INFERRED_RGB}" + ("" if mesh.plinth is None else f", plinth {PLINTH_RGB}")
+    )
     with open(path, "wb") as fh:
         fh.write(("\n".join(lines) + "\n").encode("utf-8"))
         fh.write(
-            _text_table(
+            text_table(
                 ["v ", " ", " ", " ", " ", " ", "\n"],
-                [(v[:, 0], 5), (v[:, 1], 5), (v[:, 2], 5), (rgb[:, 0], 4), (rgb[:, 1], 4), (rgb[:, 2], 4)],
+                [x, y, z, (rgb[:, 0], 4), (rgb[:, 1], 4), (rgb[:, 2], 4)],
             )
         )
         if mesh.n_faces:
             f = mesh.faces + 1
-            fh.write(_text_table(["f ", " ", " ", "\n"], [(f[:, 0], 0), (f[:, 1], 0), (f[:, 2], 0)]))
+            fh.write(
+                text_table(
+                    ["f ", " ", " ", "\n"], [text.indices(f[:, 0]), text.indices(f[:, 1]), text.indices(f[:, 2])]
+                )
+            )
 
 
-def write_3mf(path: str | Path, mesh: Mesh, *, metadata: Mapping[str, str] | None = None) -> None:
+def write_3mf(
+    path: str | Path, mesh: Mesh, *, metadata: Mapping[str, str] | None = None, text: MeshText | None = None
+) -> None:
     """Write a 3MF package (core spec, millimetres) with observed/inferred base materials.
 
     Parameters
@@ -273,6 +292,8 @@ def write_3mf(path: str | Path, mesh: Mesh, *, metadata: Mapping[str, str] | Non
     metadata : mapping of str to str, optional
         Model metadata.  The core names (Title, Designer, Description, Copyright, LicenseTerms,
         …) are written as-is; any other key is written in the ``marsprint:`` namespace.
+    text : MeshText, optional
+        The mesh's digits, when already computed (shared with the OBJ).
 
     Notes
     -----
@@ -291,11 +312,14 @@ def write_3mf(path: str | Path, mesh: Mesh, *, metadata: Mapping[str, str] | Non
     if mesh.plinth is not None:  # a third material, only when there is a plinth (one piece: as before)
         material[mesh.plinth[mesh.faces].any(axis=1)] = 2
         plinth_base = '<base name="plinth" displaycolor="#{:02X}{:02X}{:02X}FF"/>'.format(*PLINTH_RGB)
-    v, f = mesh.vertices, mesh.faces
+    f = mesh.faces
+    text = mesh_text(mesh) if text is None else text
+    x, y, z = text.coords
     head = (
         '<?xml version="1.0" encoding="UTF-8"?>\n'
         f'<model unit="millimeter" xml:lang="en-US" xmlns="{_3MF_CORE}" xmlns:marsprint="{_MARSPRINT_NS}">\n'
-        + "".join(meta_xml) + "\n<resources>\n"
+        + "".join(meta_xml)
+        + "\n<resources>\n"
         f'<basematerials id="1"><base name="observed" displaycolor="{observed_hex}"/>'
         f'<base name="inferred" displaycolor="{inferred_hex}"/>{plinth_base}</basematerials>\n'
         '<object id="2" type="model" pid="1" pindex="0"><mesh>\n<vertices>\n'
@@ -303,11 +327,11 @@ def write_3mf(path: str | Path, mesh: Mesh, *, metadata: Mapping[str, str] | Non
     model = b"".join(
         [
             head.encode("utf-8"),
-            _text_table(['<vertex x="', '" y="', '" z="', '"/>\n'], [(v[:, 0], 5), (v[:, 1], 5), (v[:, 2], 5)]),
+            text_table(['<vertex x="', '" y="', '" z="', '"/>\n'], [x, y, z]),
             b"</vertices>\n<triangles>\n",
-            _text_table(
+            text_table(
                 ['<triangle v1="', '" v2="', '" v3="', '" pid="1" p1="', '"/>\n'],
-                [(f[:, 0], 0), (f[:, 1], 0), (f[:, 2], 0), (material, 0)],
+                [text.indices(f[:, 0]), text.indices(f[:, 1]), text.indices(f[:, 2]), text.indices(material)],
             ),
             b'</triangles>\n</mesh></object>\n</resources>\n<build><item objectid="2"/></build>\n</model>\n',
         ]
@@ -357,7 +381,8 @@ def write_ply_mesh(path: str | Path, mesh: Mesh, *, colors: np.ndarray | None = 
         "ply\nformat binary_little_endian 1.0\ncomment marsprint mesh; "
         + ("red = observed, blue-grey = inferred" if colors is None else "colours: height sigma ramp")
         + f"\nelement vertex {mesh.n_vertices}\nproperty float x\nproperty float y\nproperty float z\n"
-        "property uchar red\nproperty uchar green\nproperty uchar blue\n" + extra
+        "property uchar red\nproperty uchar green\nproperty uchar blue\n"
+        + extra
         + f"element face {mesh.n_faces}\nproperty list uchar int vertex_indices\nend_header\n"
     )
     with open(path, "wb") as fh:
@@ -422,67 +447,3 @@ def load_mesh(path: str | Path) -> Mesh:
 def _require_faces(mesh: Mesh) -> None:
     if mesh.n_faces == 0:
         raise DegenerateGeometryError("cannot write a mesh file without faces", vertices=mesh.n_vertices)
-
-
-def _text_table(parts: Sequence[str], columns: Sequence[tuple[np.ndarray, int]]) -> bytes:
-    """Format rows ``parts[0] c0 parts[1] c1 … parts[k]`` as ASCII, all rows at once.
-
-    Each column ``(values (n,), decimals)`` is written as ``%.{decimals}f`` would (``decimals``
-    0: an integer), shortest form; a value that rounds to zero is written unsigned.  Digits are
-    computed on whole columns (one vectorised pass per digit place) instead of by Python's
-    ``%`` per number, which made text formatting most of the export stage (3–4× faster).
-
-    Returns
-    -------
-    bytes
-        The rows, concatenated.
-    """
-    if len(parts) != len(columns) + 1:
-        raise ValueError("need one more literal part than columns")
-    n = int(columns[0][0].shape[0]) if columns else 0
-    if n == 0:
-        return b""
-    blocks = [_literal(parts[0], n)]
-    for (values, decimals), part in zip(columns, parts[1:], strict=True):
-        blocks += [_number_ascii(np.asarray(values), decimals), _literal(part, n)]
-    table = np.concatenate(blocks, axis=0)  # (width, n), 0 = padding
-    # Row-major bytes, padding dropped by bytes.translate (C, no boolean mask): ~⅓ faster.
-    return table.T.tobytes().translate(None, b"\x00")
-
-
-def _literal(text: str, n: int) -> np.ndarray:
-    raw = np.frombuffer(text.encode("ascii"), dtype=np.uint8)
-    return np.broadcast_to(raw[:, None], (raw.size, n))
-
-
-def _number_ascii(values: np.ndarray, decimals: int) -> np.ndarray:
-    """(n,) numbers → (w, n) uint8: column j holds number j's ASCII, right-aligned, 0-padded above."""
-    scaled = np.abs(values.astype(np.float64)) * 10.0**decimals
-    if scaled.size and not (np.isfinite(scaled).all() and scaled.max() < 2.0**63):
-        raise InputError("cannot write non-finite or huge coordinates as text")
-    rounded = np.rint(scaled)
-    largest = int(rounded.max()) if rounded.size else 0
-    q: npt.NDArray[np.unsignedinteger[Any]] = rounded.astype(np.uint32 if largest < 2**32 else np.uint64)
-    n_digits = max(decimals + 1, len(str(largest)))
-    width = 1 + n_digits + (1 if decimals else 0)  # sign, digits, point
-    out = np.zeros((width, q.shape[0]), dtype=np.uint8)
-    length = np.zeros(q.shape[0], dtype=np.int64)  # characters written per number
-    rest, row, ten = q, width - 1, np.asarray(10, dtype=q.dtype)
-    for place in range(n_digits):
-        if decimals and place == decimals:
-            out[row] = ord(".")
-            length += 1
-            row -= 1
-        quotient = rest // ten
-        digit = (rest - quotient * ten).astype(np.uint8) + ord("0")
-        if place <= decimals:  # decimals and the units digit are always written
-            out[row] = digit
-            length += 1
-        else:
-            present = rest > 0
-            out[row] = np.where(present, digit, 0)
-            length += present
-        rest, row = quotient, row - 1
-    negative = np.flatnonzero((values < 0) & (q > 0))
-    out[width - 1 - length[negative], negative] = ord("-")
-    return out

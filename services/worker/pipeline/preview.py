@@ -19,9 +19,10 @@ import numpy as np
 import numpy.typing as npt
 from PIL import Image, ImageDraw
 
+from services.worker.pipeline.encode import write_png
 from services.worker.pipeline.export import INFERRED_RGB, OBSERVED_RGB, PLINTH_RGB
 from services.worker.pipeline.geometry.mesh import terrain_inferred_fraction
-from services.worker.pipeline.geometry.raster import rasterize_top
+from services.worker.pipeline.geometry.raster import top_faces
 from services.worker.pipeline.types import BoolArray, FloatArray, IntArray, Mesh
 from shared.errors import DegenerateGeometryError, InputError
 
@@ -82,10 +83,7 @@ def render_preview(
     if mesh.n_faces == 0:
         raise DegenerateGeometryError("cannot render a mesh without faces", vertices=mesh.n_vertices)
     image, px_per_mm = _render(mesh, width, height)
-    # In place: the same float32 operations as rint(clip(image) · 255), without three copies.
-    np.clip(image, 0.0, 1.0, out=image)
-    image *= 255.0
-    canvas = Image.fromarray(np.rint(image, out=image).astype(np.uint8), mode="RGB")
+    canvas = Image.fromarray(image, mode="RGB")
     draw = ImageDraw.Draw(canvas)
     # Type sizes as the earlier matplotlib layout: points at 100 dpi.
     font_px = max(8.0, height / 64) * _PX_PER_PT
@@ -114,8 +112,7 @@ def render_preview(
         (0.01 * width + 0.4 * font_px, 0.99 * height - 0.4 * font_px),
     )
     _scale_bar(draw, px_per_mm, width, height, small, 0.85 * font_px)
-    # Level 1: a quarter of the default level's encoding time, for a slightly larger file.
-    canvas.save(Path(path), format="PNG", compress_level=1)
+    write_png(path, np.asarray(canvas))
 
 
 def _view_basis() -> tuple[FloatArray, FloatArray, FloatArray]:
@@ -128,8 +125,8 @@ def _view_basis() -> tuple[FloatArray, FloatArray, FloatArray]:
     return right, up, forward
 
 
-def _render(mesh: Mesh, width: int, height: int) -> tuple[FloatArray, float]:
-    """Return an (height, width, 3) float image in [0, 1] and the pixels per millimetre."""
+def _render(mesh: Mesh, width: int, height: int) -> tuple[npt.NDArray[np.uint8], float]:
+    """Return the (height, width, 3) uint8 image and the pixels per millimetre."""
     right, up, forward = _view_basis()
     verts = mesh.vertices
     sx, sy, depth = verts @ right, verts @ up, verts @ forward
@@ -150,34 +147,48 @@ def _render(mesh: Mesh, width: int, height: int) -> tuple[FloatArray, float]:
     # Back faces of a closed solid are never visible; culling them also skips the base's long
     # fan triangles, whose screen bounding boxes would dominate the rasteriser's work.
     front = np.flatnonzero(face_n @ forward < 0)
-    _, front_at, weights = rasterize_top(screen, mesh.faces[front], np.zeros(2), 1.0, (h, w))
-    covered = front_at >= 0
+    # Row gathers by take along axis 0: the same rows, ~2.5× faster than fancy indexing.
+    top = top_faces(screen, mesh.faces.take(front, axis=0), np.zeros(2), 1.0, (h, w))  # covered pixels only
     terrain = face_n[:, 2] > 1e-9
     vert_n = _vertex_normals(mesh.faces[terrain], face_n[terrain], mesh.n_vertices)
 
     # Gouraud shading: light and tint per vertex on the terrain (its 0.4 mm grid is a few
     # pixels per cell, indistinguishable from per-pixel normals), flat per face elsewhere.
     vert_rgb = _tint(mesh.observed, mesh.plinth) * _lambert(vert_n)[:, None]  # (n, 3)
-    pix_face = front[front_at[covered]]
+    pix_face = front[top.face]
     on_terrain = terrain[pix_face]
     # Flat shading only where a pixel shows a wall or the base (a few % of the faces).
     structure = pix_face[~on_terrain]
     shaded = np.empty((pix_face.size, 3), dtype=np.float32)
     shaded[~on_terrain] = (np.array(_STRUCTURE_RGB, dtype=np.float32) / 255.0) * _lambert(face_n[structure])[:, None]
-    bary = np.clip(weights[covered][on_terrain], 0.0, 1.0).astype(np.float32)
+    l1, l2 = top.l1[on_terrain], top.l2[on_terrain]
+    bary = np.clip(np.column_stack([1.0 - l1 - l2, l1, l2]), 0.0, 1.0).astype(np.float32)
     bary /= bary.sum(axis=1, keepdims=True)
-    corner = mesh.faces[pix_face[on_terrain]]  # (p, 3)
-    shaded[on_terrain] = np.einsum("pk,pkc->pc", bary, vert_rgb[corner])
+    corner = mesh.faces.take(pix_face[on_terrain], axis=0)  # (p, 3)
+    shaded[on_terrain] = np.einsum("pk,pkc->pc", bary, vert_rgb.take(corner, axis=0))
 
     # Background: a dark slate gradient that keeps the ochre the brightest thing in frame.
     rows = np.linspace(0.0, 1.0, h, dtype=np.float32)[:, None, None]
     top_rgb = np.array([0.11, 0.13, 0.16], dtype=np.float32)
     bottom_rgb = np.array([0.23, 0.25, 0.29], dtype=np.float32)
-    image = np.broadcast_to(top_rgb + (bottom_rgb - top_rgb) * rows, (h, w, 3)).copy()
-    image.reshape(-1, 3)[np.flatnonzero(covered)] = np.clip(shaded, 0.0, 1.0)
-    if ss > 1:
-        image = image.reshape(height, ss, width, ss, 3).mean(axis=(1, 3))
-    return image, float(px / ss)
+    background = top_rgb + (bottom_rgb - top_rgb) * rows  # (h, 1, 3)
+    shaded = np.clip(shaded, 0.0, 1.0)
+    if ss == 1:
+        # Straight to 8 bits: the background converted once per row, each covered pixel once,
+        # instead of four passes over a float image (the same float32 operations per pixel).
+        image = np.broadcast_to(_to_8bit(background), (h, w, 3)).copy()
+        image.reshape(-1, 3)[top.node] = _to_8bit(shaded)
+        return image, float(px)
+    fine = np.broadcast_to(background, (h, w, 3)).copy()
+    fine.reshape(-1, 3)[top.node] = shaded
+    return _to_8bit(fine.reshape(height, ss, width, ss, 3).mean(axis=(1, 3))), float(px / ss)
+
+
+def _to_8bit(rgb: npt.NDArray[np.float32]) -> npt.NDArray[np.uint8]:
+    """rint(clip(rgb, 0, 1) · 255) as uint8, in float32."""
+    scaled = np.clip(rgb, 0.0, 1.0) * np.float32(255.0)
+    out: npt.NDArray[np.uint8] = np.rint(scaled, out=scaled).astype(np.uint8)
+    return out
 
 
 def _vertex_normals(faces: IntArray, normals: FloatArray, n_vertices: int) -> FloatArray:
