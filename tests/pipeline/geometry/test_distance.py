@@ -105,3 +105,33 @@ def test_a_moved_masked_grid_vertex_is_not_taken_for_a_masked_grid() -> None:
     points = np.random.default_rng(0).uniform(vertices.min(axis=0), vertices.max(axis=0), size=(50, 3))
     np.testing.assert_allclose(point_mesh_distance(points, vertices, faces), brute_force(points, vertices, faces),
                                atol=1e-9)  # fmt: skip
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_masked_grid_solid_far_and_batched_points_match_brute_force(seed: int, monkeypatch: pytest.MonkeyPatch) -> None:
+    from services.worker.pipeline.geometry import distance
+
+    rng = np.random.default_rng(100 + seed)
+    vertices, faces = _masked_solid(seed)
+    lo, hi = vertices.min(axis=0), vertices.max(axis=0)
+    # Far beyond the footprint (many cells away), on cell borders and nodes, and under the base.
+    far = rng.uniform(lo - 15.0, hi + 15.0, size=(200, 3))
+    nodes = vertices[rng.integers(0, len(vertices), 100)].copy()
+    nodes[:50, 2] += rng.normal(0, 0.3, 50)
+    under = rng.uniform(lo, hi, size=(50, 3)) * np.array([1.0, 1.0, -1.0])
+    points = np.concatenate([far, nodes, under])
+    exact = brute_force(points, vertices, faces)
+    np.testing.assert_allclose(point_mesh_distance(points, vertices, faces), exact, atol=1e-9)
+    # Split into many small passes (the bound on the search's memory), the answer is the same.
+    monkeypatch.setattr(distance, "_MAX_PAIRS", 50)
+    np.testing.assert_allclose(point_mesh_distance(points, vertices, faces), exact, atol=1e-9)
+
+
+def test_point_triangle_distance_over_many_slices_matches_one_by_one() -> None:
+    rng = np.random.default_rng(7)
+    tri = rng.normal(size=(20_000, 3, 3))
+    points = rng.normal(size=(20_000, 3)) * 2
+    one_by_one = np.array(
+        [point_triangle_distance(points[k : k + 1], tri[k : k + 1])[0] for k in range(0, 20_000, 997)]
+    )
+    np.testing.assert_array_equal(point_triangle_distance(points, tri)[::997], one_by_one)

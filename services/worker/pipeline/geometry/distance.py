@@ -13,11 +13,14 @@ the CLI's default path).
   onto a wall falls inside it is at its plane distance; otherwise the wall's nearest point is on
   its boundary, which lies on the top's border, the base or a corner edge, all measured anyway.
 * A masked height-grid solid (walls along any outline,
-  :func:`~services.worker.pipeline.geometry.heightfield.masked_grid`): the nearest top vertex
-  bounds the distance, the kept cells are searched in rings as above, and only the points the
-  base under the footprint is at |z|, and each point meets only the walls whose outline edge
-  is within its bound (+ half a cell) horizontally, measured exactly; a wall's bottom edge is
-  the base's outline, so that covers the base outside the footprint.
+  :func:`~services.worker.pipeline.geometry.heightfield.masked_grid`): a point over the
+  footprint is first measured to the top triangle under it (and to its cell's other triangle
+  when the diagonal is nearer than that), any other point to the nearest kept cell; that
+  bound then names every cell that could hold a nearer face (those within it horizontally,
+  since 3-D distance is never less than horizontal distance), whose top triangles, and walls
+  on their sides, are measured exactly.  A wall stands on a side of its kept cell, so no wall
+  nearer than the bound is missed, and a wall's bottom edge is the base's outline, which
+  covers the base outside the footprint; under the footprint the base is at |z|.
 * Any other mesh: every triangle is cut (longest-edge bisection) into pieces whose centroid lies
   within ``r`` of all their points, and a k-d tree holds the pieces' centroids.  A piece whose
   centroid is at distance ≥ ``D`` from a point is at distance ≥ ``D − r`` from it; with ``d`` the
@@ -28,18 +31,30 @@ the CLI's default path).
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
+import numpy.typing as npt
+from scipy import ndimage
 from scipy.spatial import cKDTree
 
 from services.worker.pipeline.checks import check_shape
 from services.worker.pipeline.geometry.heightfield import HeightGrid, MaskedGrid, heightfield_grid, masked_grid
-from services.worker.pipeline.types import FloatArray, IntArray
+from services.worker.pipeline.types import BoolArray, FloatArray, IntArray
 
 __all__ = ["point_mesh_distance", "point_triangle_distance"]
 
 #: Nearest pieces tried per point before the bound is checked: enough that on a regular grid
 #: the bound holds for nearly every point, few enough to keep the exact solve cheap.
 _K = 16
+
+_Floats = npt.NDArray[np.floating[Any]]
+
+#: Points and corners are measured this many at a time: a slice's temporaries stay in cache.
+_CHUNK = 8192
+
+#: Most (point, cell) pairs one pass of the masked-grid search forms (bounds its memory to ~0.5 GB).
+_MAX_PAIRS = 4_000_000
 
 
 def point_mesh_distance(points: FloatArray, vertices: FloatArray, faces: IntArray) -> FloatArray:
@@ -123,7 +138,7 @@ def _height_grid_distance(points: FloatArray, grid: HeightGrid) -> FloatArray:
     # Top: the cell under the clamped point, then rings of cells while they could be nearer.
     ci = np.clip(np.floor(py / cell), 0, ny - 2).astype(np.int64)
     cj = np.clip(np.floor(px / cell), 0, nx - 2).astype(np.int64)
-    best = np.minimum(best, _cell_distance(points, ci, cj, h, cell))
+    best = np.minimum(best, _cell_distance(np.ascontiguousarray(points.T), ci, cj, h, cell))
     # Every cell of ring r is at least (r − 1) cells plus the point's distance to its own
     # cell's border away horizontally (0 for a point outside the grid): a point nearer to its
     # surface than that skips the ring (most do, already at ring 1).
@@ -145,80 +160,190 @@ def _height_grid_distance(points: FloatArray, grid: HeightGrid) -> FloatArray:
                 near = (i >= 0) & (i <= ny - 2) & (j >= 0) & (j <= nx - 2) & (np.hypot(gap_x, gap_y) < best[todo])
                 if near.any():
                     sel = todo[near]
-                    best[sel] = np.minimum(best[sel], _cell_distance(points[sel], i[near], j[near], h, cell))
+                    best[sel] = np.minimum(best[sel], _cell_distance(points[sel].T, i[near], j[near], h, cell))
     return best
 
 
 def _masked_grid_distance(points: FloatArray, grid: MaskedGrid, vertices: FloatArray, faces: IntArray) -> FloatArray:
     """Exact distance from points to a masked height-grid solid (top over kept cells, walls, base)."""
-    layout, cell, h, kept = grid.layout, grid.cell, grid.heights, grid.cells
-    n_top = layout.top_nodes.size
-    # Any vertex is on the mesh: the nearest top vertex bounds the distance (and the ring search).
-    best, _ = cKDTree(vertices[:n_top]).query(points)
-    best = np.asarray(best, dtype=np.float64)
+    cell, h, kept = grid.cell, grid.heights, grid.cells
     ny, nx = h.shape
-    ci = np.clip(np.floor(points[:, 1] / cell), 0, ny - 2).astype(np.int64)
-    cj = np.clip(np.floor(points[:, 0] / cell), 0, nx - 2).astype(np.int64)
-    todo = np.arange(points.shape[0])
-    for ring in range(0, max(ny, nx)):
-        # Every cell of this ring is at least (ring − 1) cells away horizontally.
-        todo = todo[best[todo] > max(ring - 1, 0) * cell]
-        if not todo.size:
-            break
-        for di in range(-ring, ring + 1):
-            for dj in range(-ring, ring + 1):
-                if max(abs(di), abs(dj)) != ring:
-                    continue
-                i, j = ci[todo] + di, cj[todo] + dj
-                p = points[todo]
-                inside = (i >= 0) & (i <= ny - 2) & (j >= 0) & (j <= nx - 2)
-                inside[inside] = kept[i[inside], j[inside]]
-                gap_x = np.maximum(np.maximum(j * cell - p[:, 0], p[:, 0] - (j + 1) * cell), 0.0)
-                gap_y = np.maximum(np.maximum(i * cell - p[:, 1], p[:, 1] - (i + 1) * cell), 0.0)
-                near = inside & (np.hypot(gap_x, gap_y) < best[todo])
-                if near.any():
-                    sel = todo[near]
-                    best[sel] = np.minimum(best[sel], _cell_distance(points[sel], i[near], j[near], h, cell))
+    p = np.ascontiguousarray(points.T)  # (3, n): one contiguous row per coordinate
+    fx, fy = p[0] / cell, p[1] / cell
+    ci = np.clip(np.floor(fy), 0, ny - 2).astype(np.int64)
+    cj = np.clip(np.floor(fx), 0, nx - 2).astype(np.int64)
+    inside = (p[0] >= 0) & (p[1] >= 0) & (p[0] <= (nx - 1) * cell) & (p[1] <= (ny - 1) * cell)
+    over = inside & kept[ci, cj]
+    # A first bound: over the footprint, the top triangle under the point, then its cell's other
+    # triangle only if that one is horizontally nearer than the bound (its gap is the distance to
+    # the cell's diagonal); elsewhere both triangles of the nearest kept cell.
+    best = np.empty(p.shape[1])
+    done_i, done_j = ci.copy(), cj.copy()
+    on = np.flatnonzero(over)
+    u, w = fx[on] - cj[on], fy[on] - ci[on]
+    lower = u >= w  # under the first triangle (v00, v01, v11)
+    best[on] = _cell_triangle_distance(p[:, on], ci[on], cj[on], lower, h, cell)
+    sibling = np.flatnonzero(best[on] > np.abs(u - w) * (cell / np.sqrt(2.0)))
+    if sibling.size:
+        at = on[sibling]
+        other = _cell_triangle_distance(p[:, at], ci[at], cj[at], ~lower[sibling], h, cell)
+        best[at] = np.minimum(best[at], other)
+    off = np.flatnonzero(~over)
+    if off.size:
+        _, (near_i, near_j) = ndimage.distance_transform_edt(~kept, return_indices=True)
+        done_i[off], done_j[off] = near_i[ci[off], cj[off]], near_j[ci[off], cj[off]]
+        best[off] = _cell_distance(p[:, off], done_i[off], done_j[off], h, cell)
     # The base, over the kept cells, at |z| below a point inside the footprint; its outline (the
     # walls' bottom edges) is measured with the walls.
-    px, py = points[:, 0], points[:, 1]
-    over = (px >= 0) & (py >= 0) & (px <= (nx - 1) * cell) & (py <= (ny - 1) * cell)
-    over[over] = kept[ci[over], cj[over]]
-    best = np.where(over, np.minimum(best, np.abs(points[:, 2])), best)
-    # Walls (their bottom edges bound the base outside the footprint): a wall stands on one outline
-    # edge, every point of which is within half a cell of the edge's midpoint, so only walls whose
-    # midpoint is within bound + half a cell horizontally are measured, exactly, per point.
-    n_edges = layout.bottom_nodes.size
-    start = layout.n_top_faces
-    first, second = faces[start : start + n_edges], faces[start + n_edges : start + 2 * n_edges]
-    mid = (vertices[first[:, 0], :2] + vertices[first[:, 2], :2]) / 2  # (a, a_low, b): a and b on top
-    # First the points with any outline node within bound + half a cell (most points have none).
-    node, _ = cKDTree(vertices[first[:, 0], :2]).query(points[:, :2])
-    close = np.flatnonzero(np.asarray(node) - cell / 2 < best)
-    lists = cKDTree(mid).query_ball_point(points[close, :2], r=best[close] + cell / 2)
-    counts = np.fromiter((len(x) for x in lists), dtype=np.int64, count=len(lists))
-    if counts.sum():
-        owner = np.repeat(close, counts)
-        edge = np.fromiter((e for x in lists for e in x), dtype=np.int64, count=int(counts.sum()))
-        p = points[owner]
-        d = np.minimum(
-            point_triangle_distance(p, vertices[first[edge]]), point_triangle_distance(p, vertices[second[edge]])
-        )
-        np.minimum.at(best, owner, d)
+    best[on] = np.minimum(best[on], np.abs(p[2, on]))
+    n_edges, start = grid.layout.bottom_nodes.size, grid.layout.n_top_faces
+    wall_faces = faces[start : start + n_edges], faces[start + n_edges : start + 2 * n_edges]
+    walls = _wall_index(grid, vertices, wall_faces[0])
+    # Every face nearer than the bound lies over a kept cell within the bound horizontally (a
+    # wall stands on a side of its kept cell): those cells are in the bound's square of cells.
+    # A point over the footprint whose square lies inside its own cell is done (no wall nor
+    # other cell is that near).
+    reach = best / cell
+    spill = (np.floor(fy - reach) != np.floor(fy + reach)) | (np.floor(fx - reach) != np.floor(fx + reach))
+    todo = np.flatnonzero(spill | ~over)
+    has_wall = _has_wall(walls)
+    for sel in _batches(todo, reach[todo], ny, nx):
+        owner, i, j = _cells_in_reach(fx[sel], fy[sel], reach[sel], ny, nx)
+        owner = sel[owner]
+        keep = kept[i, j]
+        owner, i, j = owner[keep], i[keep], j[keep]
+        gap = _gap_to_box(p[0, owner], p[1, owner], j * cell, (j + 1) * cell, i * cell, (i + 1) * cell)
+        top = (gap < best[owner]) & ((i != done_i[owner]) | (j != done_j[owner]))
+        if top.any():
+            np.minimum.at(best, owner[top], _cell_distance(p[:, owner[top]], i[top], j[top], h, cell))
+        side = has_wall[i, j] & (gap < best[owner])
+        _walls_distance(p, best, owner[side], i[side], j[side], walls, wall_faces, vertices, cell)
     return best
 
 
-def _cell_distance(points: FloatArray, i: IntArray, j: IntArray, h: FloatArray, cell: float) -> FloatArray:
-    """Distance from each point to the two top triangles of grid cell (i, j) (as heightfield_layout)."""
+def _batches(points: IntArray, reach: FloatArray, ny: int, nx: int) -> list[IntArray]:
+    """Split ``points`` so that no batch expands into more than about ``_MAX_PAIRS`` (point, cell) pairs."""
+    side = np.minimum(2 * reach + 2, max(ny, nx))
+    load = np.cumsum(side * side)
+    if not load.size:
+        return []
+    return np.split(points, np.searchsorted(load, np.arange(_MAX_PAIRS, load[-1], _MAX_PAIRS)))
 
-    def node(di: int, dj: int) -> FloatArray:
-        return np.column_stack([(j + dj) * cell, (i + di) * cell, h[i + di, j + dj]])
 
-    v00, v01, v10, v11 = node(0, 0), node(0, 1), node(1, 0), node(1, 1)
-    first = point_triangle_distance(points, np.stack([v00, v01, v11], axis=1))
-    second = point_triangle_distance(points, np.stack([v00, v11, v10], axis=1))
-    out: FloatArray = np.minimum(first, second)
+def _has_wall(walls: tuple[IntArray, IntArray]) -> BoolArray:
+    """(ny − 1, nx − 1): cells with a wall on any side."""
+    rows, cols = walls
+    out: BoolArray = (rows[:-1] >= 0) | (rows[1:] >= 0) | (cols[:, :-1] >= 0) | (cols[:, 1:] >= 0)
     return out
+
+
+def _cells_in_reach(fx: FloatArray, fy: FloatArray, reach: FloatArray, ny: int, nx: int) -> tuple[IntArray, ...]:
+    """Every grid cell meeting the square of half-side ``reach`` (cells) round each point.
+
+    Returns ``owner`` (index into the points), ``i``, ``j`` (cell row and column), one per pair.
+    """
+    i0 = np.clip(np.floor(fy - reach), 0, ny - 2).astype(np.int64)
+    i1 = np.clip(np.floor(fy + reach), 0, ny - 2).astype(np.int64)
+    j0 = np.clip(np.floor(fx - reach), 0, nx - 2).astype(np.int64)
+    j1 = np.clip(np.floor(fx + reach), 0, nx - 2).astype(np.int64)
+    rows, cols = i1 - i0 + 1, j1 - j0 + 1
+    count = rows * cols
+    owner = np.repeat(np.arange(fx.size), count)
+    k = np.arange(owner.size) - np.repeat(np.cumsum(count) - count, count)
+    di, dj = np.divmod(k, cols[owner])
+    return owner, i0[owner] + di, j0[owner] + dj
+
+
+def _gap_to_box(x: FloatArray, y: FloatArray, x0: _Floats, x1: _Floats, y0: _Floats, y1: _Floats) -> FloatArray:
+    """Horizontal distance from (x, y) to the axis-aligned box [x0, x1] × [y0, y1] (a segment when flat)."""
+    gap_x = np.maximum(np.maximum(x0 - x, x - x1), 0.0)
+    gap_y = np.maximum(np.maximum(y0 - y, y - y1), 0.0)
+    out: FloatArray = np.hypot(gap_x, gap_y)
+    return out
+
+
+def _wall_index(grid: MaskedGrid, vertices: FloatArray, first: IntArray) -> tuple[IntArray, IntArray]:
+    """Index the walls by cell edge: (ny, nx − 1) row-line and (ny − 1, nx) column-line tables.
+
+    ``first`` holds each outline edge's first wall triangle (a, a_low, b), a and b on top; entries
+    are outline-edge numbers (rows of ``first``), −1 where no wall stands.
+    """
+    ny, nx = grid.heights.shape
+    n_edges = first.shape[0]
+    a = np.rint(vertices[first[:, 0], :2] / grid.cell).astype(np.int64)
+    b = np.rint(vertices[first[:, 2], :2] / grid.cell).astype(np.int64)
+    along_row = a[:, 1] == b[:, 1]
+    rows = np.full((ny, nx - 1), -1, dtype=np.int64)
+    cols = np.full((ny - 1, nx), -1, dtype=np.int64)
+    k = np.arange(n_edges)
+    rows[a[along_row, 1], np.minimum(a[along_row, 0], b[along_row, 0])] = k[along_row]
+    cols[np.minimum(a[~along_row, 1], b[~along_row, 1]), a[~along_row, 0]] = k[~along_row]
+    return rows, cols
+
+
+def _walls_distance(
+    p: FloatArray,
+    best: FloatArray,
+    owner: IntArray,
+    i: IntArray,
+    j: IntArray,
+    walls: tuple[IntArray, IntArray],
+    wall_faces: tuple[IntArray, IntArray],
+    vertices: FloatArray,
+    cell: float,
+) -> None:
+    """Lower ``best`` (in place) by the walls on the sides of kept cells (i, j) horizontally nearer than it.
+
+    ``owner`` indexes the points ``p`` (3, n) paired with each cell; ``wall_faces`` are each
+    outline edge's two wall triangles (vertex indices), numbered as in ``walls``.
+    """
+    rows, cols = walls
+    x0, x1, y0, y1 = j * cell, (j + 1) * cell, i * cell, (i + 1) * cell
+    px, py, bound = p[0, owner], p[1, owner], best[owner]
+    who, edge = [], []
+    for side, gap in (
+        (rows[i, j], _gap_to_box(px, py, x0, x1, y0, y0)),  # south side
+        (rows[i + 1, j], _gap_to_box(px, py, x0, x1, y1, y1)),  # north side
+        (cols[i, j], _gap_to_box(px, py, x0, x0, y0, y1)),  # west side
+        (cols[i, j + 1], _gap_to_box(px, py, x1, x1, y0, y1)),  # east side
+    ):
+        near = (side >= 0) & (gap < bound)
+        who.append(owner[near])
+        edge.append(side[near])
+    at, k = np.concatenate(who), np.concatenate(edge)
+    if not at.size:
+        return
+    q = p[:, at]
+    d = np.minimum(_faces_distance(q, vertices, wall_faces[0][k]), _faces_distance(q, vertices, wall_faces[1][k]))
+    np.minimum.at(best, at, d)
+
+
+def _cell_distance(p: FloatArray, i: IntArray, j: IntArray, h: FloatArray, cell: float) -> FloatArray:
+    """Distance from each point (3, q) to the two top triangles of grid cell (i, j) (as heightfield_layout)."""
+    both = np.concatenate([np.ones(i.size, dtype=bool), np.zeros(i.size, dtype=bool)])
+    d = _cell_triangle_distance(np.concatenate([p, p], axis=1), np.r_[i, i], np.r_[j, j], both, h, cell)
+    out: FloatArray = np.minimum(d[: i.size], d[i.size :])
+    return out
+
+
+def _cell_triangle_distance(
+    p: FloatArray, i: IntArray, j: IntArray, first: BoolArray, h: FloatArray, cell: float
+) -> FloatArray:
+    """Distance from each point (3, q) to one top triangle of cell (i, j).
+
+    The triangle is (v00, v01, v11) where ``first``, else (v00, v11, v10), as heightfield_layout.
+    """
+    bi, cj = i + ~first, j + first  # b = v01 or v11, c = v11 or v10
+    a = np.stack([j * cell, i * cell, h[i, j]])
+    b = np.stack([(j + 1) * cell, bi * cell, h[bi, j + 1]])
+    c = np.stack([cj * cell, (i + 1) * cell, h[i + 1, cj]])
+    return _distance_soa(p, a, b, c)
+
+
+def _faces_distance(p: FloatArray, vertices: FloatArray, faces: IntArray) -> FloatArray:
+    """Distance from each point (3, q) to its own mesh face (q, 3) of ``vertices`` (n, 3)."""
+    corners = vertices.T
+    return _distance_soa(p, corners[:, faces[:, 0]], corners[:, faces[:, 1]], corners[:, faces[:, 2]])
 
 
 def _bisect_to_radius(tri: FloatArray) -> tuple[FloatArray, IntArray]:
@@ -263,15 +388,33 @@ def point_triangle_distance(p: FloatArray, tri: FloatArray) -> FloatArray:
     -------
     distance : (q,) float64
     """
-    a, b, c = tri[:, 0], tri[:, 1], tri[:, 2]
+    corners = np.moveaxis(np.asarray(tri, dtype=np.float64), 0, -1)  # (corner, coordinate, q)
+    return _distance_soa(np.asarray(p, dtype=np.float64).T, corners[0], corners[1], corners[2])
+
+
+def _distance_soa(p: FloatArray, a: FloatArray, b: FloatArray, c: FloatArray) -> FloatArray:
+    """:func:`point_triangle_distance` of points and corners given as (3, q) coordinate rows.
+
+    Worked in slices of ``_CHUNK`` contiguous rows: the ~60 temporaries of a slice stay in cache
+    (twice as fast as whole arrays, three times as fast as (q, 3) rows).
+    """
+    out = np.empty(p.shape[1])
+    for s in range(0, p.shape[1], _CHUNK):
+        part = slice(s, s + _CHUNK)
+        out[part] = _chunk_distance(*(np.ascontiguousarray(x[:, part]) for x in (p, a, b, c)))
+    return out
+
+
+def _chunk_distance(p: FloatArray, a: FloatArray, b: FloatArray, c: FloatArray) -> FloatArray:
+    # Ericson's closest point on a triangle (Real-Time Collision Detection, 5.1.5), one row per
+    # coordinate: d1..d6 are ab·ap, ac·ap, ab·bp, ac·bp, ab·cp, ac·cp, the last four from the
+    # first two and the triangle's own products (bp = ap − ab, cp = ap − ac).
     ab, ac, ap = b - a, c - a, p - a
-    d1 = np.einsum("ij,ij->i", ab, ap)
-    d2 = np.einsum("ij,ij->i", ac, ap)
-    # Ericson's d3..d6 (ab·bp, ac·bp, ab·cp, ac·cp) from d1, d2 and the triangle's own products:
-    # bp = ap − ab and cp = ap − ac, so no per-point corner differences are formed.
-    ab_ab = np.einsum("ij,ij->i", ab, ab)
-    ab_ac = np.einsum("ij,ij->i", ab, ac)
-    ac_ac = np.einsum("ij,ij->i", ac, ac)
+    d1 = ab[0] * ap[0] + ab[1] * ap[1] + ab[2] * ap[2]
+    d2 = ac[0] * ap[0] + ac[1] * ap[1] + ac[2] * ap[2]
+    ab_ab = ab[0] * ab[0] + ab[1] * ab[1] + ab[2] * ab[2]
+    ab_ac = ab[0] * ac[0] + ab[1] * ac[1] + ab[2] * ac[2]
+    ac_ac = ac[0] * ac[0] + ac[1] * ac[1] + ac[2] * ac[2]
     d3, d4 = d1 - ab_ab, d2 - ab_ac
     d5, d6 = d1 - ab_ac, d2 - ac_ac
     va = d3 * d6 - d5 * d4
@@ -279,33 +422,36 @@ def point_triangle_distance(p: FloatArray, tri: FloatArray) -> FloatArray:
     vc = d1 * d4 - d3 * d2
     with np.errstate(divide="ignore", invalid="ignore"):
         # The closest point is a + v·ab + w·ac: interior first, then Ericson's region tests in
-        # reverse order, so the first that holds wins (scalar (v, w) per region, one point at the end).
+        # reverse order, so the first that holds wins (each region sets (v, w) on its own rows).
         denom = va + vb + vc
         v = vb / denom
         w = vc / denom
-        region = (va <= 0) & (d4 - d3 >= 0) & (d5 - d6 >= 0)  # edge bc
-        t = (d4 - d3) / ((d4 - d3) + (d5 - d6))
-        v, w = np.where(region, 1.0 - t, v), np.where(region, t, w)
-        region = (vb <= 0) & (d2 >= 0) & (d6 <= 0)  # edge ac
-        t = d2 / (d2 - d6)
-        v, w = np.where(region, 0.0, v), np.where(region, t, w)
-        region = (d6 >= 0) & (d5 <= d6)  # corner c
-        v, w = np.where(region, 0.0, v), np.where(region, 1.0, w)
-        region = (vc <= 0) & (d1 >= 0) & (d3 <= 0)  # edge ab
-        t = d1 / (d1 - d3)
-        v, w = np.where(region, t, v), np.where(region, 0.0, w)
-    region = (d3 >= 0) & (d4 <= d3)  # corner b
-    v, w = np.where(region, 1.0, v), np.where(region, 0.0, w)
-    region = (d1 <= 0) & (d2 <= 0)  # corner a
-    v, w = np.where(region, 0.0, v), np.where(region, 0.0, w)
-    closest = a + ab * v[:, None] + ac * w[:, None]
+        e43, e56 = d4 - d3, d5 - d6
+        r = np.flatnonzero((va <= 0) & (e43 >= 0) & (e56 >= 0))  # edge bc
+        t = e43[r] / (e43[r] + e56[r])
+        v[r], w[r] = 1.0 - t, t
+        r = np.flatnonzero((vb <= 0) & (d2 >= 0) & (d6 <= 0))  # edge ac
+        v[r], w[r] = 0.0, d2[r] / (d2[r] - d6[r])
+        r = np.flatnonzero((d6 >= 0) & (d5 <= d6))  # corner c
+        v[r], w[r] = 0.0, 1.0
+        r = np.flatnonzero((vc <= 0) & (d1 >= 0) & (d3 <= 0))  # edge ab
+        v[r], w[r] = d1[r] / (d1[r] - d3[r]), 0.0
+    r = np.flatnonzero((d3 >= 0) & (d4 <= d3))  # corner b
+    v[r], w[r] = 1.0, 0.0
+    r = np.flatnonzero((d1 <= 0) & (d2 <= 0))  # corner a
+    v[r], w[r] = 0.0, 0.0
+    closest = a + ab * v + ac * w
     # Degenerate (zero-area) triangles: their edges are segments, so the nearest edge point.
-    normal = np.cross(ab, ac)
+    n0 = ab[1] * ac[2] - ab[2] * ac[1]
+    n1 = ab[2] * ac[0] - ab[0] * ac[2]
+    n2 = ab[0] * ac[1] - ab[1] * ac[0]
     scale = np.maximum(ab_ab, ac_ac)
-    degenerate = (np.einsum("ij,ij->i", normal, normal) <= 1e-24 * scale * scale) | ~np.isfinite(closest).all(axis=1)
+    degenerate = (n0 * n0 + n1 * n1 + n2 * n2 <= 1e-24 * scale * scale) | ~np.isfinite(closest).all(axis=0)
     if degenerate.any():
-        closest[degenerate] = _nearest_on_edges(p[degenerate], tri[degenerate])
-    out: FloatArray = np.linalg.norm(p - closest, axis=1)
+        tri = np.stack([a, b, c])[:, :, degenerate].transpose(2, 0, 1)
+        closest[:, degenerate] = _nearest_on_edges(p[:, degenerate].T, tri).T
+    gap = p - closest
+    out: FloatArray = np.sqrt(gap[0] * gap[0] + gap[1] * gap[1] + gap[2] * gap[2])
     return out
 
 
