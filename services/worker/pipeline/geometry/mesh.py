@@ -120,17 +120,19 @@ def face_components(faces: IntArray, n_vertices: int, *, shared: str = "vertex")
     n_faces = faces.shape[0]
     if shared == "edge":
         # Faces listed next to each other under one sorted edge key share that edge.
-        edges = np.sort(faces[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2), axis=1).astype(np.int64)
-        keys = edges[:, 0] * max(int(n_vertices), int(faces.max()) + 1) + edges[:, 1]
+        faces = faces.astype(np.int64, copy=False)
+        start, end = faces.reshape(-1), np.roll(faces, -1, axis=1).reshape(-1)
+        keys = np.minimum(start, end) * max(int(n_vertices), int(faces.max()) + 1) + np.maximum(start, end)
         order = np.argsort(keys, kind="stable")
-        owner = np.repeat(np.arange(n_faces), 3)[order]
-        same = keys[order][1:] == keys[order][:-1]
+        owner = order // 3  # edge slot 3·f + k belongs to face f
+        sorted_keys = keys[order]
+        same = sorted_keys[1:] == sorted_keys[:-1]
         graph = sparse.coo_matrix(
             (np.ones(int(same.sum()), dtype=np.int8), (owner[:-1][same], owner[1:][same])), shape=(n_faces, n_faces)
         )
-        _, edge_labels = csgraph.connected_components(graph, directed=False)
-        _, face_labels = np.unique(edge_labels, return_inverse=True)
-        return face_labels.reshape(-1).astype(np.int64)
+        # The graph's nodes are the faces, and its labels are already 0..k-1.
+        _, face_labels = csgraph.connected_components(graph, directed=False)
+        return np.asarray(face_labels, dtype=np.int64)
     # Bipartite face–vertex graph: two faces are connected through any shared vertex.
     rows = np.repeat(np.arange(n_faces), 3)
     graph = sparse.coo_matrix(
