@@ -344,3 +344,29 @@ def test_feature_plane_tilt_tells_a_rover_view_from_a_frontal_one() -> None:
     a, b = normal[0] / calib.fx, normal[1] / calib.fy
     c = normal[2] - a * calib.cx - b * calib.cy
     assert plane_tilt_deg(np.array([a, b, c]), calib) == pytest.approx(57.0, abs=0.01)
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_grid_laplacian_is_degree_minus_adjacency_on_the_rows_asked_for(seed: int) -> None:
+    from services.worker.pipeline.completion.fills import grid_laplacian
+
+    rng = np.random.default_rng(seed)
+    shape = (int(rng.integers(1, 12)), int(rng.integers(1, 12)))
+    active = rng.random(shape) < 0.7
+    rows, cols = shape
+    dense = np.zeros((rows * cols, rows * cols))
+    for r in range(rows):
+        for c in range(cols):
+            for dr, dc in ((0, 1), (1, 0)):
+                if r + dr < rows and c + dc < cols and active[r, c] and active[r + dr, c + dc]:
+                    a, b = r * cols + c, (r + dr) * cols + c + dc
+                    dense[a, b] = dense[b, a] = -1.0
+                    dense[a, a] += 1.0
+                    dense[b, b] += 1.0
+    full = grid_laplacian(active)
+    np.testing.assert_array_equal(full.toarray(), dense)
+    assert full.has_canonical_format and full.nnz == np.count_nonzero(dense)
+    wanted = rng.random(shape) < 0.5
+    part = grid_laplacian(active, rows=wanted).toarray()
+    np.testing.assert_array_equal(part[wanted.ravel()], dense[wanted.ravel()])
+    assert not part[~wanted.ravel()].any()

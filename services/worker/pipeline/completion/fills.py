@@ -18,35 +18,53 @@ from services.worker.pipeline.types import BoolArray, FloatArray
 __all__ = ["blend_fills", "gradient_correlation_length", "inpaint_residual", "within_relief"]
 
 
-def grid_laplacian(active: BoolArray) -> sparse.csr_matrix:
+def grid_laplacian(active: BoolArray, rows: BoolArray | None = None) -> sparse.csr_matrix:
     """Graph Laplacian of the 4-neighbour grid restricted to ``active`` cells.
 
     Parameters
     ----------
     active : (R, C) bool
+    rows : (R, C) bool, optional
+        Cells whose rows are wanted (a solve reads only the rows of its unknowns and their
+        neighbours); the others are left empty.  All cells when omitted.
 
     Returns
     -------
-    laplacian : (R·C, R·C) sparse float64
+    laplacian : (R·C, R·C) sparse float64, canonical CSR
         ``degree − adjacency`` (natural, Neumann-like boundaries at inactive cells and the
         image border); rows of inactive cells are empty.
     """
-    rows, cols = active.shape
-    flat = np.arange(rows * cols).reshape(rows, cols)
-    pairs = []
-    for a, b, ok in (
-        (flat[:, :-1], flat[:, 1:], active[:, :-1] & active[:, 1:]),
-        (flat[:-1, :], flat[1:, :], active[:-1, :] & active[1:, :]),
-    ):
-        pairs.append(np.stack([a[ok], b[ok]], axis=1))
-    edges = np.concatenate(pairs)
-    n = rows * cols
-    adjacency = sparse.coo_matrix(
-        (np.ones(2 * len(edges)), (np.r_[edges[:, 0], edges[:, 1]], np.r_[edges[:, 1], edges[:, 0]])),
-        shape=(n, n),
-    ).tocsr()
-    degree = np.asarray(adjacency.sum(axis=1)).ravel()
-    return (sparse.diags(degree) - adjacency).tocsr()
+    height, width = active.shape
+    n = height * width
+    # Built straight in CSR order: each cell's entries are north (−C), west (−1), itself,
+    # east (+1), south (+C); a neighbour enters when both cells are active, the diagonal (the
+    # degree) when it is > 0.
+    grid = np.zeros((height, width, 5), dtype=bool)
+    grid[1:, :, 0] = active[1:, :] & active[:-1, :]
+    grid[:, 1:, 1] = active[:, 1:] & active[:, :-1]
+    grid[:, :-1, 3] = grid[:, 1:, 1]
+    grid[:-1, :, 4] = grid[1:, :, 0]
+    cells = np.arange(n, dtype=np.int32) if rows is None else np.flatnonzero(rows.ravel()).astype(np.int32)
+    link = grid.reshape(n, 5)[cells]
+    degree = link.sum(axis=1)
+    link[:, 2] = degree > 0
+    columns = cells[:, None] + np.array([-width, -1, 0, 1, width], dtype=np.int32)
+    values = np.full(link.shape, -1.0)
+    values[:, 2] = degree
+    indptr = np.zeros(n + 1, dtype=np.int32)
+    indptr[cells + 1] = degree + link[:, 2]
+    np.cumsum(indptr, out=indptr)
+    return sparse.csr_matrix((values[link], columns[link], indptr), shape=(n, n))
+
+
+def _with_neighbours(cells: BoolArray) -> BoolArray:
+    """``cells`` and their 4-neighbours."""
+    out = cells.copy()
+    out[1:] |= cells[:-1]
+    out[:-1] |= cells[1:]
+    out[:, 1:] |= cells[:, :-1]
+    out[:, :-1] |= cells[:, 1:]
+    return out
 
 
 def inpaint_residual(residual: FloatArray, observed: BoolArray, region: BoolArray, tension_cells: float) -> FloatArray:
@@ -67,17 +85,19 @@ def inpaint_residual(residual: FloatArray, observed: BoolArray, region: BoolArra
     filled : (R, C) float64
         ``residual`` on observed cells, the solution on ``region``, NaN elsewhere.
     """
-    active = observed | region
-    lap = grid_laplacian(active)
-    system = (lap @ lap + lap / tension_cells**2).tocsr()
     unknown = np.flatnonzero(region.ravel())
     known = np.flatnonzero(observed.ravel())
     out = np.full(residual.size, np.nan)
     out[known] = residual.ravel()[known]
     if unknown.size:
-        rhs = -(system[unknown][:, known] @ out[known])
+        # Only the unknowns' rows of L² + L/ℓ² are solved with, and they read L's rows of the
+        # unknowns and their neighbours: those alone are built and multiplied.
+        lap = grid_laplacian(observed | region, rows=_with_neighbours(region))
+        head = lap[unknown]
+        system = (head @ lap + head / tension_cells**2).tocsr()
+        rhs = -(system[:, known] @ out[known])
         # The system is symmetric: a symmetric fill-reducing ordering factorises ~15 % faster.
-        out[unknown] = sparse_linalg.spsolve(system[unknown][:, unknown].tocsc(), rhs, permc_spec="MMD_AT_PLUS_A")
+        out[unknown] = sparse_linalg.spsolve(system[:, unknown].tocsc(), rhs, permc_spec="MMD_AT_PLUS_A")
     return out.reshape(residual.shape)
 
 
@@ -190,7 +210,7 @@ def conservative_fill(w: FloatArray, observed: BoolArray, region: BoolArray, len
     """
     distance, (ii, jj) = ndimage.distance_transform_edt(~observed, return_indices=True)
     nearest = np.where(observed, w, 0.0)[ii, jj]
-    lap = grid_laplacian(observed | region)
+    lap = grid_laplacian(observed | region, rows=region)
     unknown = np.flatnonzero(region.ravel())
     known = np.flatnonzero(observed.ravel())
     out = np.full(w.size, np.nan)

@@ -200,8 +200,9 @@ def terrain_mesh(
     sigma_grid = np.where(observed, 0.0, z_full**2 * spread * np.sqrt(np.clip(1.0 - rho**2, 0.0, 1.0)))
     vertices, faces, index = triangulate_grid(grid_points(z_full, u, v, calib), valid)
     sigma = sigma_grid.ravel()[index]
-    zf = z_full.ravel()[index][faces]
-    jump = zf.max(axis=1) / zf.min(axis=1)
+    z_vertex = z_full.ravel()[index]
+    za, zb, zc = z_vertex[faces[:, 0]], z_vertex[faces[:, 1]], z_vertex[faces[:, 2]]
+    jump = np.maximum(np.maximum(za, zb), zc) / np.minimum(np.minimum(za, zb), zc)
     keep = jump <= params.terrain_max_depth_ratio
     cut = int((~keep).sum())
     faces = faces[keep]
