@@ -3,7 +3,7 @@
 Owns face connectivity (:func:`face_components`, :func:`component_summary`,
 :func:`largest_component`), edge topology (:func:`edge_report`, :func:`edge_topology`) and the
 triangle integrals that the routes, the preview, the exporters and the metrics share
-(:func:`triangle_normals`, :func:`triangle_areas`, :func:`signed_volume`,
+(:func:`triangle_normals`, :func:`triangle_areas`, :func:`face_areas`, :func:`signed_volume`,
 :func:`terrain_inferred_fraction`).  A leaf: numpy and scipy only.
 """
 
@@ -24,6 +24,7 @@ __all__ = [
     "EdgeReport",
     "edge_report",
     "edge_topology",
+    "face_areas",
     "face_components",
     "largest_component",
     "signed_volume",
@@ -69,6 +70,31 @@ def triangle_areas(tri: FloatArray) -> FloatArray:
         Square units of the positions.
     """
     areas: FloatArray = 0.5 * np.linalg.norm(triangle_normals(tri), axis=1)
+    return areas
+
+
+def face_areas(vertices: FloatArray, faces: IntArray) -> FloatArray:
+    """Area of each face, without gathering the (m, 3, 3) corner array.
+
+    The same products and sums as :func:`triangle_areas` of ``vertices[faces]`` (the same bits),
+    worked on one contiguous row per coordinate: about twice as fast on a large mesh.
+
+    Parameters
+    ----------
+    vertices : (n, 3) float64
+    faces : (m, 3) int64
+
+    Returns
+    -------
+    areas : (m,) float64
+        Square units of ``vertices``.
+    """
+    x, y, z = (np.ascontiguousarray(vertices[:, k]) for k in range(3))
+    a, b, c = faces[:, 0], faces[:, 1], faces[:, 2]
+    ux, uy, uz = x[b] - x[a], y[b] - y[a], z[b] - z[a]
+    vx, vy, vz = x[c] - x[a], y[c] - y[a], z[c] - z[a]
+    nx, ny, nz = uy * vz - uz * vy, uz * vx - ux * vz, ux * vy - uy * vx
+    areas: FloatArray = 0.5 * np.sqrt(nx * nx + ny * ny + nz * nz)
     return areas
 
 

@@ -14,7 +14,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from services.worker.pipeline.checks import check_shape
-from services.worker.pipeline.geometry.mesh import component_summary, triangle_areas
+from services.worker.pipeline.geometry.mesh import component_summary, face_areas
 from services.worker.pipeline.types import FloatArray, IntArray
 from shared.errors import DegenerateGeometryError
 
@@ -47,8 +47,7 @@ def sample_mesh(vertices: FloatArray, faces: IntArray, n: int, seed: int) -> Flo
     if faces.size == 0:
         raise DegenerateGeometryError("mesh has no faces to sample", n_vertices=int(vertices.shape[0]))
     check_shape(faces, ("F", 3), "faces")
-    tri = vertices[faces]  # (F, 3, 3)
-    area = triangle_areas(tri)
+    area = face_areas(vertices, faces)
     total = float(area.sum())
     if not total > 0:
         raise DegenerateGeometryError("mesh has zero area", n_faces=int(faces.shape[0]))
@@ -58,7 +57,7 @@ def sample_mesh(vertices: FloatArray, faces: IntArray, n: int, seed: int) -> Flo
     # Reflecting (r1, r2) into the lower triangle keeps the barycentric draw uniform.
     flip = r1 + r2 > 1.0
     r1[flip], r2[flip] = 1.0 - r1[flip], 1.0 - r2[flip]
-    t = tri[chosen]
+    t = vertices[faces[chosen]]
     return t[:, 0] + r1[:, None] * (t[:, 1] - t[:, 0]) + r2[:, None] * (t[:, 2] - t[:, 0])
 
 
