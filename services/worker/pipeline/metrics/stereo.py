@@ -86,7 +86,7 @@ def stereo_proxy_metrics(
         "photometric_error": _photometric_error(grey_l, grey_r, src, reproj),
         "edge_alignment": _edge_alignment(grey_l, d),
         "median_disparity_px": _median(d[valid]),
-        "disparity_gradient": _median(np.abs(np.diff(d, axis=1))[:-1, :] + np.abs(np.diff(d, axis=0))[:, :-1]),
+        "disparity_gradient": _median(np.abs(d[:-1, 1:] - d[:-1, :-1]) + np.abs(d[1:, :-1] - d[:-1, :-1])),
     }
     if calib is not None:
         if (calib.width, calib.height) != (width, height):
@@ -109,25 +109,28 @@ def _photometric_error(
 ) -> float:
     if not reproj.any():
         return float("nan")
-    rows, _ = np.nonzero(reproj)
-    x = src[reproj]
+    # Flat indices: the right image's row of each pixel starts at flat − flat mod W.
+    width = grey_r.shape[1]
+    flat = np.flatnonzero(reproj)
+    x = src.ravel()[flat]
     x0 = np.floor(x).astype(np.int64)
-    x1 = np.minimum(x0 + 1, grey_r.shape[1] - 1)
+    x1 = np.minimum(x0 + 1, width - 1)
     frac = x - x0
-    sampled = (1.0 - frac) * grey_r[rows, x0] + frac * grey_r[rows, x1]
-    return float(np.mean(np.abs(grey_l[reproj].astype(np.float64) - sampled)))
+    row_start = flat - flat % width
+    right = grey_r.ravel()
+    sampled = (1.0 - frac) * right[row_start + x0] + frac * right[row_start + x1]
+    return float(np.mean(np.abs(grey_l.ravel()[flat].astype(np.float64) - sampled)))
 
 
 def _edge_alignment(grey_l: npt.NDArray[np.float32], d: FloatArray) -> float:
     # Central differences: NaN (invalid) neighbours leave the disparity gradient undefined there.
-    gy_i, gx_i = np.gradient(grey_l.astype(np.float64))
-    gy_d, gx_d = np.gradient(d)
-    mag_i = np.hypot(gx_i, gy_i)
-    mag_d = np.hypot(gx_d, gy_d)
-    ok = np.isfinite(mag_d)
+    gy_i, gx_i = (np.asarray(g) for g in np.gradient(grey_l.astype(np.float64)))
+    gy_d, gx_d = (np.asarray(g) for g in np.gradient(d))
+    # Magnitudes only where the disparity's gradient is defined (both of its components finite).
+    ok = np.isfinite(gx_d) & np.isfinite(gy_d)
     if ok.sum() < 2:
         return float("nan")
-    a, b = mag_i[ok], mag_d[ok]
+    a, b = np.hypot(gx_i[ok], gy_i[ok]), np.hypot(gx_d[ok], gy_d[ok])
     if a.std() == 0.0 or b.std() == 0.0:
         return float("nan")
     return float(np.corrcoef(a, b)[0, 1])
