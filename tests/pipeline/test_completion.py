@@ -65,6 +65,12 @@ def test_each_method_on_sphere_with_hole(sphere_case, method):
     assert np.median(err) < 0.01 * diag
     assert result.info["method"] == method.value
     assert set(result.timings) == {"cloud", "mesh", "flags"}
+    # Only terrain claims one edge-connected piece, and the claim holds.
+    assert result.one_piece == (method is CompletionMethod.terrain)
+    if result.one_piece:
+        counted = topology_metrics(mesh.vertices, mesh.faces)
+        assert counted["components"] == 1 and counted["lcc"] == 1.0
+        assert topology_metrics(mesh.vertices, mesh.faces, one_piece=True) == counted
 
 
 def test_alpha_fails_on_an_exact_plane(plane_case):
@@ -235,8 +241,15 @@ def test_edge_band_does_not_overshoot(kind, values):
 #: under a bottom edge band 44 % of the height.  Its wall curves inside the band, so the trend
 #: is wrong beyond about λ; smoothing the blend weight together with the observed cells' weight
 #: of 1 carried it to ~1.5 λ (1.055 × diffusion's Chamfer).
-CRATER = {"depth": 0.35917, "radius": 0.52273, "rim": 0.01442, "x0": 0.58047, "y0": -0.4315, "tx": -0.0837,
-          "ty": -0.01437}
+CRATER = {
+    "depth": 0.35917,
+    "radius": 0.52273,
+    "rim": 0.01442,
+    "x0": 0.58047,
+    "y0": -0.4315,
+    "tx": -0.0837,
+    "ty": -0.01437,
+}
 
 
 def test_wide_bottom_band_over_a_crater_keeps_the_trend_within_its_reach():

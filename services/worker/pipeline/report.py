@@ -141,10 +141,14 @@ def measure(
         "completion": {
             "method": options.completion.resolved().value,
             **completion_metrics.completion_metrics(
-                mesh.vertices, mesh.faces, out.completed.visible_points,
-                samples=params.samples, tau_fraction=params.tau_fraction, seed=params.seed,
-            ),  # fmt: skip
-            **completion_metrics.topology_metrics(mesh.vertices, mesh.faces),
+                mesh.vertices,
+                mesh.faces,
+                out.completed.visible_points,
+                samples=params.samples,
+                tau_fraction=params.tau_fraction,
+                seed=params.seed,
+            ),
+            **completion_metrics.topology_metrics(mesh.vertices, mesh.faces, one_piece=out.completed.one_piece),
             "inferred_vertex_fraction": mesh.inferred_fraction,
         },
         "printable": {

@@ -65,6 +65,9 @@ class CompletionResult:
         Per-vertex 1-σ depth uncertainty along the vertex's ray, aligned with
         ``mesh.observed`` (0 on observed cells, growing with the distance from the data);
         ``terrain`` only — the study's methods carry no uncertainty model (None).
+    one_piece : bool
+        The faces are known to form one edge-connected piece (``terrain`` keeps only its
+        largest), so the topology metrics need not label them again.
     """
 
     mesh: Mesh
@@ -72,6 +75,7 @@ class CompletionResult:
     timings: dict[str, float] = field(default_factory=dict)
     info: dict[str, Any] = field(default_factory=dict)
     sigma: FloatArray | None = None
+    one_piece: bool = False
 
 
 def observed_flags(vertices: FloatArray, visible_points: FloatArray, tau_fraction: float) -> BoolArray:
@@ -161,4 +165,5 @@ def complete_surface(
     observed = observed_flags(vertices, points, params.observed_tau_fraction)
     timings["flags"] = time.perf_counter() - start
     mesh = Mesh(vertices=vertices, faces=faces, observed=observed, meta={"method": resolved.value})
-    return CompletionResult(mesh=mesh, visible_points=points, timings=timings, info=info, sigma=sigma)
+    one_piece = resolved is CompletionMethod.terrain
+    return CompletionResult(mesh, points, timings, info, sigma, one_piece=one_piece)

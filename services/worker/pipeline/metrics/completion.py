@@ -114,7 +114,7 @@ def completion_metrics(
     }
 
 
-def topology_metrics(vertices: FloatArray, faces: IntArray) -> dict[str, Any]:
+def topology_metrics(vertices: FloatArray, faces: IntArray, *, one_piece: bool = False) -> dict[str, Any]:
     """Count vertices, faces and edge-connected components (the study's CC and LCC).
 
     Two faces are in one component when a chain of faces each sharing an *edge* with the next
@@ -125,6 +125,9 @@ def topology_metrics(vertices: FloatArray, faces: IntArray) -> dict[str, Any]:
     ----------
     vertices : (V, 3) float64
     faces : (F, 3) int64
+    one_piece : bool
+        The caller built the faces as one edge-connected piece (the terrain completion keeps
+        only its largest): then they are not labelled again (1 component, LCC 1).
 
     Returns
     -------
@@ -134,7 +137,10 @@ def topology_metrics(vertices: FloatArray, faces: IntArray) -> dict[str, Any]:
     """
     if vertices.size:
         check_shape(vertices, ("V", 3), "vertices")
-    components, lcc = component_summary(faces, vertices.shape[0], shared="edge")
+    if one_piece and faces.shape[0]:
+        components, lcc = 1, 1.0
+    else:
+        components, lcc = component_summary(faces, vertices.shape[0], shared="edge")
     return {
         "vertices": int(vertices.shape[0]),
         "faces": int(faces.shape[0]),
