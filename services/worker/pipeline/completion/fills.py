@@ -13,9 +13,20 @@ from scipy import ndimage, sparse
 from scipy.sparse import linalg as sparse_linalg
 
 from services.worker.pipeline.completion.anisotropic import anisotropic_fill, strike_weights
-from services.worker.pipeline.types import BoolArray, FloatArray
+from services.worker.pipeline.types import BoolArray, FloatArray, IntArray
 
-__all__ = ["blend_fills", "gradient_correlation_length", "inpaint_residual", "within_relief"]
+__all__ = ["DistanceTransform", "blend_fills", "gradient_correlation_length", "inpaint_residual", "within_relief"]
+
+#: ``scipy.ndimage.distance_transform_edt(~observed, return_indices=True)``: each cell's distance
+#: (cells, (R, C) float64) to the nearest observed cell and that cell's (row, column) indices
+#: (2, R, C); the fills and the fill region all read it, so it is computed once per depth map.
+DistanceTransform = tuple[FloatArray, IntArray]
+
+
+def distance_to_observed(observed: BoolArray) -> DistanceTransform:
+    """Return the :data:`DistanceTransform` of ``~observed`` ((R, C) bool)."""
+    distance, nearest = ndimage.distance_transform_edt(~observed, return_indices=True)
+    return distance, nearest
 
 
 def grid_laplacian(active: BoolArray, rows: BoolArray | None = None) -> sparse.csr_matrix:
@@ -184,7 +195,14 @@ def within_relief(residual: FloatArray, observed_residual: FloatArray, observed:
     return np.clip(residual, low, high)
 
 
-def conservative_fill(w: FloatArray, observed: BoolArray, region: BoolArray, length_cells: float) -> FloatArray:
+def conservative_fill(
+    w: FloatArray,
+    observed: BoolArray,
+    region: BoolArray,
+    length_cells: float,
+    *,
+    transform: DistanceTransform | None = None,
+) -> FloatArray:
     """Continue the data without carrying any slope: the nearest observed value, smoothed.
 
     Minimises ``Σ |∇f|² + Σ (f − N)² / (λ·d)`` over ``region`` with observed cells held fixed,
@@ -202,13 +220,15 @@ def conservative_fill(w: FloatArray, observed: BoolArray, region: BoolArray, len
     region : (R, C) bool
     length_cells : float
         λ, grid cells.
+    transform : DistanceTransform, optional
+        Of ``observed``, when the caller has it.
 
     Returns
     -------
     filled : (R, C) float64
         ``w`` on observed cells, the solution on ``region``, NaN elsewhere.
     """
-    distance, (ii, jj) = ndimage.distance_transform_edt(~observed, return_indices=True)
+    distance, (ii, jj) = transform or distance_to_observed(observed)
     nearest = np.where(observed, w, 0.0)[ii, jj]
     lap = grid_laplacian(observed | region, rows=region)
     unknown = np.flatnonzero(region.ravel())
@@ -223,7 +243,9 @@ def conservative_fill(w: FloatArray, observed: BoolArray, region: BoolArray, len
     return out.reshape(w.shape)
 
 
-def interpolated_cells(observed: BoolArray, region: BoolArray) -> BoolArray:
+def interpolated_cells(
+    observed: BoolArray, region: BoolArray, *, transform: DistanceTransform | None = None
+) -> BoolArray:
     """Unknown cells held by data on the far side too: an interpolation, not an extrapolation.
 
     From each cell a ray is cast *away* from its nearest observed cell; the cell is
@@ -236,6 +258,8 @@ def interpolated_cells(observed: BoolArray, region: BoolArray) -> BoolArray:
     observed : (R, C) bool
     region : (R, C) bool
         Unknown cells to classify.
+    transform : DistanceTransform, optional
+        Of ``observed``, when the caller has it.
 
     Returns
     -------
@@ -243,7 +267,7 @@ def interpolated_cells(observed: BoolArray, region: BoolArray) -> BoolArray:
         True on the interpolated cells of ``region``.
     """
     rows, cols = observed.shape
-    _, (ii, jj) = ndimage.distance_transform_edt(~observed, return_indices=True)
+    _, (ii, jj) = transform or distance_to_observed(observed)
     rr, cc = np.nonzero(region)
     dr, dc = (rr - ii[rr, cc]).astype(np.float64), (cc - jj[rr, cc]).astype(np.float64)
     norm = np.hypot(dr, dc)
@@ -276,6 +300,7 @@ def blend_fills(
     tension_cells: float,
     *,
     plane_is_ground: bool = False,
+    transform: DistanceTransform | None = None,
 ) -> tuple[FloatArray, FloatArray, float]:
     """Fill inverse depth: the trend where data hold it on both sides, the conservative fill far out.
 
@@ -299,6 +324,8 @@ def blend_fills(
     plane_is_ground : bool
         The plane is the ground seen obliquely: the conservative fill stays within the observed
         relief about it (see :func:`within_relief`) instead of holding the last range.
+    transform : DistanceTransform, optional
+        Of ``observed``, when the caller has it.
 
     Returns
     -------
@@ -313,8 +340,9 @@ def blend_fills(
     """
     length = gradient_correlation_length(w - plane, observed, tension_cells)
     trend = plane + inpaint_residual(w - plane, observed, region, length)
-    rho = np.exp(-0.5 * (ndimage.distance_transform_edt(~observed) / length) ** 2)
-    weight = np.where(interpolated_cells(observed, region), 1.0, rho)
+    transform = transform or distance_to_observed(observed)
+    rho = np.exp(-0.5 * (transform[0] / length) ** 2)
+    weight = np.where(interpolated_cells(observed, region, transform=transform), 1.0, rho)
     # Smoothed over λ among the unknown cells only (a normalised convolution), so interpolated
     # and extrapolated cells meet without a seam while the observed cells' weight of 1 does not
     # leak into an edge band: there the trend's weight stays ρ, its reach λ, not ~1.5 λ.
@@ -324,7 +352,7 @@ def blend_fills(
     weight = np.where(region, np.maximum(smoothed / np.maximum(support, 1e-12), rho), 1.0)
     filled = trend
     if (region & (weight < 1.0 - 1e-9)).any():
-        conservative = conservative_fill(w, observed, region, length)
+        conservative = conservative_fill(w, observed, region, length, transform=transform)
         if plane_is_ground:
             # Held at one range beyond an oblique view's far edge, the fill would stand up as a
             # wall; over ground it stays within the relief the data show about it.

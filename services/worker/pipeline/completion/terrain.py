@@ -46,7 +46,7 @@ from typing import Any
 import numpy as np
 from scipy import ndimage
 
-from services.worker.pipeline.completion.fills import blend_fills
+from services.worker.pipeline.completion.fills import blend_fills, distance_to_observed
 from services.worker.pipeline.completion.grid import (
     drop_unused_vertices,
     grid_points,
@@ -132,7 +132,7 @@ def plane_tilt_deg(coeffs: FloatArray, calib: Calibration) -> float:
     return float(np.degrees(np.arctan2(np.hypot(normal[0], normal[1]), abs(normal[2]))))
 
 
-def fill_region(observed: BoolArray, max_distance_cells: float) -> BoolArray:
+def fill_region(observed: BoolArray, max_distance_cells: float, *, distance: FloatArray | None = None) -> BoolArray:
     """Unknown cells the fill may reach.
 
     Parameters
@@ -141,6 +141,8 @@ def fill_region(observed: BoolArray, max_distance_cells: float) -> BoolArray:
     max_distance_cells : float
         How far (grid cells) an unknown region that is open to the image border may be
         extrapolated from the nearest observed cell.
+    distance : (R, C) float64, optional
+        Each cell's distance (cells) to the nearest observed cell, when the caller has it.
 
     Returns
     -------
@@ -150,7 +152,9 @@ def fill_region(observed: BoolArray, max_distance_cells: float) -> BoolArray:
     labels, _ = ndimage.label(~observed)
     border = np.unique(np.r_[labels[0], labels[-1], labels[:, 0], labels[:, -1]])
     enclosed = ~observed & ~np.isin(labels, border[border > 0])
-    near = ndimage.distance_transform_edt(~observed) <= max_distance_cells
+    if distance is None:
+        distance = ndimage.distance_transform_edt(~observed)
+    near = distance <= max_distance_cells
     return np.asarray(enclosed | (~observed & near), dtype=bool)
 
 
@@ -189,9 +193,12 @@ def terrain_mesh(
     coeffs = fit_inverse_depth_plane(uu[observed], vv[observed], w[observed])
     plane = coeffs[0] * uu + coeffs[1] * vv + coeffs[2]
     diagonal_cells = float(np.hypot(*observed.shape))
-    region = fill_region(observed, params.terrain_max_extrapolation * diagonal_cells)
+    transform = distance_to_observed(observed)
+    region = fill_region(observed, params.terrain_max_extrapolation * diagonal_cells, distance=transform[0])
     ground = plane_tilt_deg(coeffs, calib) > params.terrain_ground_tilt_deg
-    w_fill, rho, length = blend_fills(w, plane, observed, region, params.terrain_tension_cells, plane_is_ground=ground)
+    w_fill, rho, length = blend_fills(
+        w, plane, observed, region, params.terrain_tension_cells, plane_is_ground=ground, transform=transform
+    )
     spread = float(np.std((w - plane)[observed]))
     w_full = np.where(observed, w, w_fill)
     with np.errstate(invalid="ignore", divide="ignore"):
