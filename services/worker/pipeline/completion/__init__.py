@@ -95,7 +95,8 @@ def observed_flags(vertices: FloatArray, visible_points: FloatArray, tau_fractio
     diagonal = float(np.linalg.norm(visible_points.max(axis=0) - visible_points.min(axis=0)))
     if vertices.shape[0] == 0:
         return np.zeros(0, dtype=bool)
-    dist, _ = cKDTree(visible_points).query(vertices, distance_upper_bound=tau_fraction * diagonal)
+    # Queried on every core (as the cloud's outlier test): each vertex's answer is its own.
+    dist, _ = cKDTree(visible_points).query(vertices, distance_upper_bound=tau_fraction * diagonal, workers=-1)
     return np.asarray(np.isfinite(dist), dtype=bool)
 
 

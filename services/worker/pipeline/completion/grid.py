@@ -42,9 +42,7 @@ def sample_grid(
     return z, observed
 
 
-def grid_points(
-    depth_grid: FloatArray, u: FloatArray, v: FloatArray, calib: Calibration
-) -> FloatArray:
+def grid_points(depth_grid: FloatArray, u: FloatArray, v: FloatArray, calib: Calibration) -> FloatArray:
     """Back-project a depth grid.
 
     Parameters
@@ -96,9 +94,15 @@ def triangulate_grid(points: FloatArray, valid: BoolArray) -> tuple[FloatArray, 
     va, vb, vc, vd = ok[a], ok[b], ok[c], ok[d]
     p = points.reshape(-1, 3)
     full = va & vb & vc & vd
-    with np.errstate(invalid="ignore"):
-        short_ad = np.linalg.norm(p[a] - p[d], axis=1) < np.linalg.norm(p[b] - p[c], axis=1)
-    split_ad, split_bc = full & short_ad, full & ~short_ad
+    # Diagonal lengths of the full cells only, one contiguous row per coordinate (the products
+    # and sums of np.linalg.norm, so the same bits).
+    x, y, z = (np.ascontiguousarray(p[:, k]) for k in range(3))
+    fa, fb, fc, fd = a[full], b[full], c[full], d[full]
+    ad = np.sqrt((x[fa] - x[fd]) ** 2 + (y[fa] - y[fd]) ** 2 + (z[fa] - z[fd]) ** 2)
+    bc = np.sqrt((x[fb] - x[fc]) ** 2 + (y[fb] - y[fc]) ** 2 + (z[fb] - z[fc]) ** 2)
+    split_ad = np.zeros_like(full)
+    split_ad[full] = ad < bc
+    split_bc = full & ~split_ad
     candidates = [
         (split_ad, (a, b, d)),
         (split_ad, (a, d, c)),
@@ -113,7 +117,7 @@ def triangulate_grid(points: FloatArray, valid: BoolArray) -> tuple[FloatArray, 
     grid_index = np.flatnonzero(ok)
     remap = np.full(rows * cols, -1, dtype=np.int64)
     remap[grid_index] = np.arange(grid_index.size)
-    return p[grid_index], remap[faces_flat].astype(np.int64), grid_index.astype(np.int64)
+    return p[grid_index], remap[faces_flat], grid_index.astype(np.int64)
 
 
 def drop_unused_vertices(
