@@ -3,7 +3,7 @@
 Owns face connectivity (:func:`face_components`, :func:`component_summary`,
 :func:`largest_component`), edge topology (:func:`edge_report`, :func:`edge_topology`) and the
 triangle integrals that the routes, the preview, the exporters and the metrics share
-(:func:`triangle_normals`, :func:`triangle_areas`, :func:`face_areas`, :func:`signed_volume`,
+(:func:`triangle_normals`, :func:`triangle_areas`, :func:`signed_volume`,
 :func:`terrain_inferred_fraction`).  A leaf: numpy and scipy only.
 """
 
