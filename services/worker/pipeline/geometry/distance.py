@@ -343,7 +343,8 @@ def _cell_triangle_distance(
 def _faces_distance(p: FloatArray, vertices: FloatArray, faces: IntArray) -> FloatArray:
     """Distance from each point (3, q) to its own mesh face (q, 3) of ``vertices`` (n, 3)."""
     corners = vertices.T
-    return _distance_soa(p, corners[:, faces[:, 0]], corners[:, faces[:, 1]], corners[:, faces[:, 2]])
+    a, b, c = (np.ascontiguousarray(corners[:, faces[:, k]]) for k in range(3))
+    return _distance_soa(p, a, b, c)
 
 
 def _bisect_to_radius(tri: FloatArray) -> tuple[FloatArray, IntArray]:
@@ -388,20 +389,20 @@ def point_triangle_distance(p: FloatArray, tri: FloatArray) -> FloatArray:
     -------
     distance : (q,) float64
     """
-    corners = np.moveaxis(np.asarray(tri, dtype=np.float64), 0, -1)  # (corner, coordinate, q)
-    return _distance_soa(np.asarray(p, dtype=np.float64).T, corners[0], corners[1], corners[2])
+    corners = np.ascontiguousarray(np.moveaxis(np.asarray(tri, dtype=np.float64), 0, -1))  # (corner, coord, q)
+    return _distance_soa(np.ascontiguousarray(np.asarray(p, dtype=np.float64).T), *corners)
 
 
 def _distance_soa(p: FloatArray, a: FloatArray, b: FloatArray, c: FloatArray) -> FloatArray:
     """:func:`point_triangle_distance` of points and corners given as (3, q) coordinate rows.
 
-    Worked in slices of ``_CHUNK`` contiguous rows: the ~60 temporaries of a slice stay in cache
-    (twice as fast as whole arrays, three times as fast as (q, 3) rows).
+    Each row should be contiguous.  Worked in slices of ``_CHUNK`` columns: the ~60 temporaries
+    of a slice stay in cache (twice as fast as whole arrays, three times as fast as (q, 3) rows).
     """
     out = np.empty(p.shape[1])
     for s in range(0, p.shape[1], _CHUNK):
         part = slice(s, s + _CHUNK)
-        out[part] = _chunk_distance(*(np.ascontiguousarray(x[:, part]) for x in (p, a, b, c)))
+        out[part] = _chunk_distance(p[:, part], a[:, part], b[:, part], c[:, part])
     return out
 
 
