@@ -82,12 +82,13 @@ def face_areas(vertices: FloatArray, faces: IntArray) -> FloatArray:
     Parameters
     ----------
     vertices : (n, 3) float64
+        Positions: the areas come in their square units.
     faces : (m, 3) int64
+        Corner indices into ``vertices``.
 
     Returns
     -------
     areas : (m,) float64
-        Square units of ``vertices``.
     """
     x, y, z = (np.ascontiguousarray(vertices[:, k]) for k in range(3))
     a, b, c = faces[:, 0], faces[:, 1], faces[:, 2]
