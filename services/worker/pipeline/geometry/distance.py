@@ -53,8 +53,8 @@ _Floats = npt.NDArray[np.floating[Any]]
 #: Points and corners are measured this many at a time: a slice's temporaries stay in cache.
 _CHUNK = 8192
 
-#: Most (point, cell) pairs one pass of the masked-grid search forms (bounds its memory to ~0.5 GB).
-_MAX_PAIRS = 4_000_000
+#: Most (point, cell) pairs one pass of the masked-grid search forms (~100 bytes each: ~0.1 GB).
+_MAX_PAIRS = 1_000_000
 
 
 def point_mesh_distance(points: FloatArray, vertices: FloatArray, faces: IntArray) -> FloatArray:
