@@ -154,8 +154,9 @@ def face_components(faces: IntArray, n_vertices: int, *, shared: str = "vertex")
         owner = order // 3  # edge slot 3·f + k belongs to face f
         sorted_keys = keys[order]
         same = sorted_keys[1:] == sorted_keys[:-1]
-        graph = sparse.coo_matrix(
-            (np.ones(int(same.sum()), dtype=np.int8), (owner[:-1][same], owner[1:][same])), shape=(n_faces, n_faces)
+        # CSR of float64, the form csgraph works on (an int8 COO would be converted first).
+        graph = sparse.csr_matrix(
+            (np.ones(int(same.sum())), (owner[:-1][same], owner[1:][same])), shape=(n_faces, n_faces)
         )
         # The graph's nodes are the faces, and its labels are already 0..k-1.
         _, face_labels = csgraph.connected_components(graph, directed=False)
