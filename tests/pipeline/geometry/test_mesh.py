@@ -44,6 +44,18 @@ def test_box_integrals_and_outward_normals():
     assert (np.einsum("ij,ij->i", normals, tri.mean(axis=1)) > 0).all()  # outward from the centre
 
 
+def test_face_areas_are_the_triangle_areas_of_the_gathered_corners_bit_for_bit() -> None:
+    from services.worker.pipeline.geometry.mesh import face_areas, triangle_areas
+
+    rng = np.random.default_rng(3)
+    vertices = rng.normal(size=(500, 3)) * 10
+    faces = rng.integers(0, 500, size=(2000, 3))
+    faces[:10, 1] = faces[:10, 0]  # degenerate faces have zero area
+    areas = face_areas(vertices, faces)
+    np.testing.assert_array_equal(areas, triangle_areas(vertices[faces]))
+    assert np.all(areas[:10] == 0.0)
+
+
 def test_components_of_two_boxes_and_of_nothing():
     small_v, small_f = box((1.0, 1.0, 1.0))
     sphere = trimesh.creation.icosphere(subdivisions=1)  # 80 faces against the box's 12
@@ -116,15 +128,3 @@ def test_components_through_edges_split_pinched_pieces():
     assert set(labels[: len(f1)]) == {labels[0]} and labels[-1] != labels[0]
     with pytest.raises(ValueError, match="shared"):
         face_components(faces, len(vertices), shared="corner")
-
-
-def test_face_areas_are_the_triangle_areas_of_the_gathered_corners_bit_for_bit() -> None:
-    from services.worker.pipeline.geometry.mesh import face_areas, triangle_areas
-
-    rng = np.random.default_rng(3)
-    vertices = rng.normal(size=(500, 3)) * 10
-    faces = rng.integers(0, 500, size=(2000, 3))
-    faces[:10, 1] = faces[:10, 0]  # degenerate faces have zero area
-    areas = face_areas(vertices, faces)
-    np.testing.assert_array_equal(areas, triangle_areas(vertices[faces]))
-    assert np.all(areas[:10] == 0.0)
