@@ -65,6 +65,12 @@ def test_each_method_on_sphere_with_hole(sphere_case, method):
     assert np.median(err) < 0.01 * diag
     assert result.info["method"] == method.value
     assert set(result.timings) == {"cloud", "mesh", "flags"}
+    # Only terrain claims one edge-connected piece, and the claim holds.
+    assert result.one_piece == (method is CompletionMethod.terrain)
+    if result.one_piece:
+        counted = topology_metrics(mesh.vertices, mesh.faces)
+        assert counted["components"] == 1 and counted["lcc"] == 1.0
+        assert topology_metrics(mesh.vertices, mesh.faces, one_piece=True) == counted
 
 
 def test_alpha_fails_on_an_exact_plane(plane_case):
@@ -235,8 +241,15 @@ def test_edge_band_does_not_overshoot(kind, values):
 #: under a bottom edge band 44 % of the height.  Its wall curves inside the band, so the trend
 #: is wrong beyond about λ; smoothing the blend weight together with the observed cells' weight
 #: of 1 carried it to ~1.5 λ (1.055 × diffusion's Chamfer).
-CRATER = {"depth": 0.35917, "radius": 0.52273, "rim": 0.01442, "x0": 0.58047, "y0": -0.4315, "tx": -0.0837,
-          "ty": -0.01437}
+CRATER = {
+    "depth": 0.35917,
+    "radius": 0.52273,
+    "rim": 0.01442,
+    "x0": 0.58047,
+    "y0": -0.4315,
+    "tx": -0.0837,
+    "ty": -0.01437,
+}
 
 
 def test_wide_bottom_band_over_a_crater_keeps_the_trend_within_its_reach():
@@ -344,3 +357,29 @@ def test_feature_plane_tilt_tells_a_rover_view_from_a_frontal_one() -> None:
     a, b = normal[0] / calib.fx, normal[1] / calib.fy
     c = normal[2] - a * calib.cx - b * calib.cy
     assert plane_tilt_deg(np.array([a, b, c]), calib) == pytest.approx(57.0, abs=0.01)
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_grid_laplacian_is_degree_minus_adjacency_on_the_rows_asked_for(seed: int) -> None:
+    from services.worker.pipeline.completion.fills import grid_laplacian
+
+    rng = np.random.default_rng(seed)
+    shape = (int(rng.integers(1, 12)), int(rng.integers(1, 12)))
+    active = rng.random(shape) < 0.7
+    rows, cols = shape
+    dense = np.zeros((rows * cols, rows * cols))
+    for r in range(rows):
+        for c in range(cols):
+            for dr, dc in ((0, 1), (1, 0)):
+                if r + dr < rows and c + dc < cols and active[r, c] and active[r + dr, c + dc]:
+                    a, b = r * cols + c, (r + dr) * cols + c + dc
+                    dense[a, b] = dense[b, a] = -1.0
+                    dense[a, a] += 1.0
+                    dense[b, b] += 1.0
+    full = grid_laplacian(active)
+    np.testing.assert_array_equal(full.toarray(), dense)
+    assert full.has_canonical_format and full.nnz == np.count_nonzero(dense)
+    wanted = rng.random(shape) < 0.5
+    part = grid_laplacian(active, rows=wanted).toarray()
+    np.testing.assert_array_equal(part[wanted.ravel()], dense[wanted.ravel()])
+    assert not part[~wanted.ravel()].any()

@@ -13,40 +13,69 @@ from scipy import ndimage, sparse
 from scipy.sparse import linalg as sparse_linalg
 
 from services.worker.pipeline.completion.anisotropic import anisotropic_fill, strike_weights
-from services.worker.pipeline.types import BoolArray, FloatArray
+from services.worker.pipeline.types import BoolArray, FloatArray, IntArray
 
-__all__ = ["blend_fills", "gradient_correlation_length", "inpaint_residual", "within_relief"]
+__all__ = ["DistanceTransform", "blend_fills", "gradient_correlation_length", "inpaint_residual", "within_relief"]
+
+#: ``scipy.ndimage.distance_transform_edt(~observed, return_indices=True)``: each cell's distance
+#: (cells, (R, C) float64) to the nearest observed cell and that cell's (row, column) indices
+#: (2, R, C); the fills and the fill region all read it, so it is computed once per depth map.
+DistanceTransform = tuple[FloatArray, IntArray]
 
 
-def grid_laplacian(active: BoolArray) -> sparse.csr_matrix:
+def distance_to_observed(observed: BoolArray) -> DistanceTransform:
+    """Return the :data:`DistanceTransform` of ``~observed`` ((R, C) bool)."""
+    distance, nearest = ndimage.distance_transform_edt(~observed, return_indices=True)
+    return distance, nearest
+
+
+def grid_laplacian(active: BoolArray, rows: BoolArray | None = None) -> sparse.csr_matrix:
     """Graph Laplacian of the 4-neighbour grid restricted to ``active`` cells.
 
     Parameters
     ----------
     active : (R, C) bool
+    rows : (R, C) bool, optional
+        Cells whose rows are wanted (a solve reads only the rows of its unknowns and their
+        neighbours); the others are left empty.  All cells when omitted.
 
     Returns
     -------
-    laplacian : (R·C, R·C) sparse float64
+    laplacian : (R·C, R·C) sparse float64, canonical CSR
         ``degree − adjacency`` (natural, Neumann-like boundaries at inactive cells and the
         image border); rows of inactive cells are empty.
     """
-    rows, cols = active.shape
-    flat = np.arange(rows * cols).reshape(rows, cols)
-    pairs = []
-    for a, b, ok in (
-        (flat[:, :-1], flat[:, 1:], active[:, :-1] & active[:, 1:]),
-        (flat[:-1, :], flat[1:, :], active[:-1, :] & active[1:, :]),
-    ):
-        pairs.append(np.stack([a[ok], b[ok]], axis=1))
-    edges = np.concatenate(pairs)
-    n = rows * cols
-    adjacency = sparse.coo_matrix(
-        (np.ones(2 * len(edges)), (np.r_[edges[:, 0], edges[:, 1]], np.r_[edges[:, 1], edges[:, 0]])),
-        shape=(n, n),
-    ).tocsr()
-    degree = np.asarray(adjacency.sum(axis=1)).ravel()
-    return (sparse.diags(degree) - adjacency).tocsr()
+    height, width = active.shape
+    n = height * width
+    # Built straight in CSR order: each cell's entries are north (−C), west (−1), itself,
+    # east (+1), south (+C); a neighbour enters when both cells are active, the diagonal (the
+    # degree) when it is > 0.
+    grid = np.zeros((height, width, 5), dtype=bool)
+    grid[1:, :, 0] = active[1:, :] & active[:-1, :]
+    grid[:, 1:, 1] = active[:, 1:] & active[:, :-1]
+    grid[:, :-1, 3] = grid[:, 1:, 1]
+    grid[:-1, :, 4] = grid[1:, :, 0]
+    cells = np.arange(n, dtype=np.int32) if rows is None else np.flatnonzero(rows.ravel()).astype(np.int32)
+    link = grid.reshape(n, 5)[cells]
+    degree = link.sum(axis=1)
+    link[:, 2] = degree > 0
+    columns = cells[:, None] + np.array([-width, -1, 0, 1, width], dtype=np.int32)
+    values = np.full(link.shape, -1.0)
+    values[:, 2] = degree
+    indptr = np.zeros(n + 1, dtype=np.int32)
+    indptr[cells + 1] = degree + link[:, 2]
+    np.cumsum(indptr, out=indptr)
+    return sparse.csr_matrix((values[link], columns[link], indptr), shape=(n, n))
+
+
+def _with_neighbours(cells: BoolArray) -> BoolArray:
+    """``cells`` and their 4-neighbours."""
+    out = cells.copy()
+    out[1:] |= cells[:-1]
+    out[:-1] |= cells[1:]
+    out[:, 1:] |= cells[:, :-1]
+    out[:, :-1] |= cells[:, 1:]
+    return out
 
 
 def inpaint_residual(residual: FloatArray, observed: BoolArray, region: BoolArray, tension_cells: float) -> FloatArray:
@@ -67,17 +96,19 @@ def inpaint_residual(residual: FloatArray, observed: BoolArray, region: BoolArra
     filled : (R, C) float64
         ``residual`` on observed cells, the solution on ``region``, NaN elsewhere.
     """
-    active = observed | region
-    lap = grid_laplacian(active)
-    system = (lap @ lap + lap / tension_cells**2).tocsr()
     unknown = np.flatnonzero(region.ravel())
     known = np.flatnonzero(observed.ravel())
     out = np.full(residual.size, np.nan)
     out[known] = residual.ravel()[known]
     if unknown.size:
-        rhs = -(system[unknown][:, known] @ out[known])
+        # Only the unknowns' rows of L² + L/ℓ² are solved with, and they read L's rows of the
+        # unknowns and their neighbours: those alone are built and multiplied.
+        lap = grid_laplacian(observed | region, rows=_with_neighbours(region))
+        head = lap[unknown]
+        system = (head @ lap + head / tension_cells**2).tocsr()
+        rhs = -(system[:, known] @ out[known])
         # The system is symmetric: a symmetric fill-reducing ordering factorises ~15 % faster.
-        out[unknown] = sparse_linalg.spsolve(system[unknown][:, unknown].tocsc(), rhs, permc_spec="MMD_AT_PLUS_A")
+        out[unknown] = sparse_linalg.spsolve(system[:, unknown].tocsc(), rhs, permc_spec="MMD_AT_PLUS_A")
     return out.reshape(residual.shape)
 
 
@@ -164,7 +195,14 @@ def within_relief(residual: FloatArray, observed_residual: FloatArray, observed:
     return np.clip(residual, low, high)
 
 
-def conservative_fill(w: FloatArray, observed: BoolArray, region: BoolArray, length_cells: float) -> FloatArray:
+def conservative_fill(
+    w: FloatArray,
+    observed: BoolArray,
+    region: BoolArray,
+    length_cells: float,
+    *,
+    transform: DistanceTransform | None = None,
+) -> FloatArray:
     """Continue the data without carrying any slope: the nearest observed value, smoothed.
 
     Minimises ``Σ |∇f|² + Σ (f − N)² / (λ·d)`` over ``region`` with observed cells held fixed,
@@ -182,15 +220,17 @@ def conservative_fill(w: FloatArray, observed: BoolArray, region: BoolArray, len
     region : (R, C) bool
     length_cells : float
         λ, grid cells.
+    transform : DistanceTransform, optional
+        Of ``observed``, when the caller has it.
 
     Returns
     -------
     filled : (R, C) float64
         ``w`` on observed cells, the solution on ``region``, NaN elsewhere.
     """
-    distance, (ii, jj) = ndimage.distance_transform_edt(~observed, return_indices=True)
+    distance, (ii, jj) = transform or distance_to_observed(observed)
     nearest = np.where(observed, w, 0.0)[ii, jj]
-    lap = grid_laplacian(observed | region)
+    lap = grid_laplacian(observed | region, rows=region)
     unknown = np.flatnonzero(region.ravel())
     known = np.flatnonzero(observed.ravel())
     out = np.full(w.size, np.nan)
@@ -203,7 +243,9 @@ def conservative_fill(w: FloatArray, observed: BoolArray, region: BoolArray, len
     return out.reshape(w.shape)
 
 
-def interpolated_cells(observed: BoolArray, region: BoolArray) -> BoolArray:
+def interpolated_cells(
+    observed: BoolArray, region: BoolArray, *, transform: DistanceTransform | None = None
+) -> BoolArray:
     """Unknown cells held by data on the far side too: an interpolation, not an extrapolation.
 
     From each cell a ray is cast *away* from its nearest observed cell; the cell is
@@ -216,6 +258,8 @@ def interpolated_cells(observed: BoolArray, region: BoolArray) -> BoolArray:
     observed : (R, C) bool
     region : (R, C) bool
         Unknown cells to classify.
+    transform : DistanceTransform, optional
+        Of ``observed``, when the caller has it.
 
     Returns
     -------
@@ -223,7 +267,7 @@ def interpolated_cells(observed: BoolArray, region: BoolArray) -> BoolArray:
         True on the interpolated cells of ``region``.
     """
     rows, cols = observed.shape
-    _, (ii, jj) = ndimage.distance_transform_edt(~observed, return_indices=True)
+    _, (ii, jj) = transform or distance_to_observed(observed)
     rr, cc = np.nonzero(region)
     dr, dc = (rr - ii[rr, cc]).astype(np.float64), (cc - jj[rr, cc]).astype(np.float64)
     norm = np.hypot(dr, dc)
@@ -256,6 +300,7 @@ def blend_fills(
     tension_cells: float,
     *,
     plane_is_ground: bool = False,
+    transform: DistanceTransform | None = None,
 ) -> tuple[FloatArray, FloatArray, float]:
     """Fill inverse depth: the trend where data hold it on both sides, the conservative fill far out.
 
@@ -279,6 +324,8 @@ def blend_fills(
     plane_is_ground : bool
         The plane is the ground seen obliquely: the conservative fill stays within the observed
         relief about it (see :func:`within_relief`) instead of holding the last range.
+    transform : DistanceTransform, optional
+        Of ``observed``, when the caller has it.
 
     Returns
     -------
@@ -293,8 +340,9 @@ def blend_fills(
     """
     length = gradient_correlation_length(w - plane, observed, tension_cells)
     trend = plane + inpaint_residual(w - plane, observed, region, length)
-    rho = np.exp(-0.5 * (ndimage.distance_transform_edt(~observed) / length) ** 2)
-    weight = np.where(interpolated_cells(observed, region), 1.0, rho)
+    transform = transform or distance_to_observed(observed)
+    rho = np.exp(-0.5 * (transform[0] / length) ** 2)
+    weight = np.where(interpolated_cells(observed, region, transform=transform), 1.0, rho)
     # Smoothed over λ among the unknown cells only (a normalised convolution), so interpolated
     # and extrapolated cells meet without a seam while the observed cells' weight of 1 does not
     # leak into an edge band: there the trend's weight stays ρ, its reach λ, not ~1.5 λ.
@@ -304,7 +352,7 @@ def blend_fills(
     weight = np.where(region, np.maximum(smoothed / np.maximum(support, 1e-12), rho), 1.0)
     filled = trend
     if (region & (weight < 1.0 - 1e-9)).any():
-        conservative = conservative_fill(w, observed, region, length)
+        conservative = conservative_fill(w, observed, region, length, transform=transform)
         if plane_is_ground:
             # Held at one range beyond an oblique view's far edge, the fill would stand up as a
             # wall; over ground it stays within the relief the data show about it.

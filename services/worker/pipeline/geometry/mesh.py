@@ -29,6 +29,7 @@ __all__ = [
     "EdgeReport",
     "edge_report",
     "edge_topology",
+    "face_areas",
     "face_components",
     "largest_component",
     "signed_volume",
@@ -119,6 +120,32 @@ def triangle_areas(tri: FloatArray) -> FloatArray:
     return areas
 
 
+def face_areas(vertices: FloatArray, faces: IntArray) -> FloatArray:
+    """Area of each face, without gathering the (m, 3, 3) corner array.
+
+    The same products and sums as :func:`triangle_areas` of ``vertices[faces]`` (the same bits),
+    worked on one contiguous row per coordinate: about twice as fast on a large mesh.
+
+    Parameters
+    ----------
+    vertices : (n, 3) float64
+        Positions: the areas come in their square units.
+    faces : (m, 3) int64
+        Corner indices into ``vertices``.
+
+    Returns
+    -------
+    areas : (m,) float64
+    """
+    x, y, z = (np.ascontiguousarray(vertices[:, k]) for k in range(3))
+    a, b, c = faces[:, 0], faces[:, 1], faces[:, 2]
+    ux, uy, uz = x[b] - x[a], y[b] - y[a], z[b] - z[a]
+    vx, vy, vz = x[c] - x[a], y[c] - y[a], z[c] - z[a]
+    nx, ny, nz = uy * vz - uz * vy, uz * vx - ux * vz, ux * vy - uy * vx
+    areas: FloatArray = 0.5 * np.sqrt(nx * nx + ny * ny + nz * nz)
+    return areas
+
+
 def signed_volume(vertices: FloatArray, faces: IntArray) -> float:
     """Signed volume enclosed by a triangle mesh (positive when faces point outward).
 
@@ -170,17 +197,20 @@ def face_components(faces: IntArray, n_vertices: int, *, shared: str = "vertex")
     n_faces = faces.shape[0]
     if shared == "edge":
         # Faces listed next to each other under one sorted edge key share that edge.
-        edges = np.sort(faces[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2), axis=1).astype(np.int64)
-        keys = edges[:, 0] * max(int(n_vertices), int(faces.max()) + 1) + edges[:, 1]
+        faces = faces.astype(np.int64, copy=False)
+        start, end = faces.reshape(-1), np.roll(faces, -1, axis=1).reshape(-1)
+        keys = np.minimum(start, end) * max(int(n_vertices), int(faces.max()) + 1) + np.maximum(start, end)
         order = np.argsort(keys, kind="stable")
-        owner = np.repeat(np.arange(n_faces), 3)[order]
-        same = keys[order][1:] == keys[order][:-1]
-        graph = sparse.coo_matrix(
-            (np.ones(int(same.sum()), dtype=np.int8), (owner[:-1][same], owner[1:][same])), shape=(n_faces, n_faces)
+        owner = order // 3  # edge slot 3·f + k belongs to face f
+        sorted_keys = keys[order]
+        same = sorted_keys[1:] == sorted_keys[:-1]
+        # CSR of float64, the form csgraph works on (an int8 COO would be converted first).
+        graph = sparse.csr_matrix(
+            (np.ones(int(same.sum())), (owner[:-1][same], owner[1:][same])), shape=(n_faces, n_faces)
         )
-        _, edge_labels = csgraph.connected_components(graph, directed=False)
-        _, face_labels = np.unique(edge_labels, return_inverse=True)
-        return face_labels.reshape(-1).astype(np.int64)
+        # The graph's nodes are the faces, and its labels are already 0..k-1.
+        _, face_labels = csgraph.connected_components(graph, directed=False)
+        return np.asarray(face_labels, dtype=np.int64)
     # Bipartite face–vertex graph: two faces are connected through any shared vertex.
     rows = np.repeat(np.arange(n_faces), 3)
     graph = sparse.coo_matrix(

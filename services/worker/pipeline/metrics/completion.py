@@ -14,7 +14,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from services.worker.pipeline.checks import check_shape
-from services.worker.pipeline.geometry.mesh import component_summary, triangle_areas
+from services.worker.pipeline.geometry.mesh import component_summary, face_areas
 from services.worker.pipeline.types import FloatArray, IntArray
 from shared.errors import DegenerateGeometryError
 
@@ -47,8 +47,7 @@ def sample_mesh(vertices: FloatArray, faces: IntArray, n: int, seed: int) -> Flo
     if faces.size == 0:
         raise DegenerateGeometryError("mesh has no faces to sample", n_vertices=int(vertices.shape[0]))
     check_shape(faces, ("F", 3), "faces")
-    tri = vertices[faces]  # (F, 3, 3)
-    area = triangle_areas(tri)
+    area = face_areas(vertices, faces)
     total = float(area.sum())
     if not total > 0:
         raise DegenerateGeometryError("mesh has zero area", n_faces=int(faces.shape[0]))
@@ -58,7 +57,7 @@ def sample_mesh(vertices: FloatArray, faces: IntArray, n: int, seed: int) -> Flo
     # Reflecting (r1, r2) into the lower triangle keeps the barycentric draw uniform.
     flip = r1 + r2 > 1.0
     r1[flip], r2[flip] = 1.0 - r1[flip], 1.0 - r2[flip]
-    t = tri[chosen]
+    t = vertices[faces[chosen]]
     return t[:, 0] + r1[:, None] * (t[:, 1] - t[:, 0]) + r2[:, None] * (t[:, 2] - t[:, 0])
 
 
@@ -115,7 +114,7 @@ def completion_metrics(
     }
 
 
-def topology_metrics(vertices: FloatArray, faces: IntArray) -> dict[str, Any]:
+def topology_metrics(vertices: FloatArray, faces: IntArray, *, one_piece: bool = False) -> dict[str, Any]:
     """Count vertices, faces and edge-connected components (the study's CC and LCC).
 
     Two faces are in one component when a chain of faces each sharing an *edge* with the next
@@ -126,6 +125,9 @@ def topology_metrics(vertices: FloatArray, faces: IntArray) -> dict[str, Any]:
     ----------
     vertices : (V, 3) float64
     faces : (F, 3) int64
+    one_piece : bool
+        The caller built the faces as one edge-connected piece (the terrain completion keeps
+        only its largest): then they are not labelled again (1 component, LCC 1).
 
     Returns
     -------
@@ -135,7 +137,10 @@ def topology_metrics(vertices: FloatArray, faces: IntArray) -> dict[str, Any]:
     """
     if vertices.size:
         check_shape(vertices, ("V", 3), "vertices")
-    components, lcc = component_summary(faces, vertices.shape[0], shared="edge")
+    if one_piece and faces.shape[0]:
+        components, lcc = 1, 1.0
+    else:
+        components, lcc = component_summary(faces, vertices.shape[0], shared="edge")
     return {
         "vertices": int(vertices.shape[0]),
         "faces": int(faces.shape[0]),
