@@ -2,14 +2,12 @@
 
 Owns :func:`text_table` (rows of literal text and numbers, every digit computed on whole
 columns: no per-number Python formatting, which made text formatting most of the export stage),
-:class:`MeshText` (the digits OBJ and 3MF share, computed once per mesh) and :func:`write_png`.
-numpy and the standard library only.
+:class:`MeshText` (the digits OBJ and 3MF share, computed once per mesh) and :func:`write_png`
+(through OpenCV's libpng).
 """
 
 from __future__ import annotations
 
-import struct
-import zlib
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -26,29 +24,25 @@ __all__ = ["Digits", "MeshText", "mesh_text", "text_table", "write_png"]
 
 
 def write_png(path: str | Path, rgb: npt.NDArray[np.uint8]) -> None:
-    """Write an 8-bit RGB image as a PNG: rows unfiltered, deflated at level 1.
+    """Write an 8-bit RGB image as a PNG: rows unfiltered, deflated at level 1 (OpenCV's libpng).
 
     Pillow's encoder tries five row filters per row before deflating, which was half its time
     on the preview and the disparity map; unfiltered rows at level 1 decode to the same pixels
-    in ~half the time, in a file of about the same size (a few % either way).
+    in about half the time, in a file of about the same size (a few % either way).
 
     Parameters
     ----------
     path : str or Path
     rgb : (H, W, 3) uint8
     """
+    import cv2
+
     check_shape(rgb, ("H", "W", 3), "rgb")
-    h, w = rgb.shape[:2]
-    raw = np.empty((h, 1 + 3 * w), dtype=np.uint8)  # each row: filter type 0 (none), then its pixels
-    raw[:, 0] = 0
-    raw[:, 1:] = rgb.reshape(h, 3 * w)
-    header = struct.pack(">IIBBBBB", w, h, 8, 2, 0, 0, 0)  # 8-bit truecolour, deflate, no interlace
-    with open(path, "wb") as fh:
-        fh.write(b"\x89PNG\r\n\x1a\n")
-        for tag, data in ((b"IHDR", header), (b"IDAT", zlib.compress(raw.data, 1)), (b"IEND", b"")):
-            fh.write(struct.pack(">I", len(data)) + tag)
-            fh.write(data)
-            fh.write(struct.pack(">I", zlib.crc32(data, zlib.crc32(tag))))
+    flags = [cv2.IMWRITE_PNG_COMPRESSION, 1, cv2.IMWRITE_PNG_FILTER, cv2.IMWRITE_PNG_FILTER_NONE]
+    ok, data = cv2.imencode(".png", np.ascontiguousarray(rgb[:, :, ::-1]), flags)  # OpenCV stores BGR
+    if not ok:
+        raise InputError(f"could not encode a {rgb.shape[1]}x{rgb.shape[0]} PNG")
+    Path(path).write_bytes(data.tobytes())
 
 
 #: A column's ASCII digits from :func:`_number_ascii`: (w, n) uint8, right-aligned, 0-padded above.
