@@ -17,7 +17,7 @@ from typing import Annotated, Any, Literal
 from pydantic import Field, field_validator, model_validator
 from pydantic_settings import BaseSettings, NoDecode, SettingsConfigDict
 
-from shared.schemas.service import MAX_PAIRS_CEILING
+from shared.schemas.options import MAX_PAIRS_CEILING
 
 #: Celery queues: ``cpu`` for classical stereo, ``gpu`` for learned matchers (see ``shared.jobs.queue_for``).
 CPU_QUEUE = "cpu"

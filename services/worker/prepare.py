@@ -24,13 +24,14 @@ import numpy.typing as npt
 
 from shared.config import Settings
 from shared.errors import CalibrationError, CancelledError, ImageFormatError, ImageTooLargeError
-from shared.schemas import Calibration, JobOptions, RoverSource
+from shared.schemas import Calibration, JobOptions
 
 if TYPE_CHECKING:
     from services.worker.pipeline.geometry.dem import Dem
     from services.worker.pipeline.learned.runtime import LearnedConfig
     from services.worker.pipeline.progress import CancelFn, ProgressFn
     from services.worker.pipeline.run import RunContext, RunInput
+    from shared.schemas import RoverSource
 
 
 def learned_config(settings: Settings, *, raft_weights: str | None = None) -> LearnedConfig:

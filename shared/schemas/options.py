@@ -3,8 +3,9 @@
 Owns :class:`JobOptions` (every user-settable default and bound, with the reason for each),
 :class:`Calibration` (pinhole + baseline, and its loaders), the method and format enums they use
 (``StereoMethod``, ``CompletionMethod``, ``PrintMode``, ``OutputFormat``, ``Footprint``), the print
-``Region`` and the study's fixed calibration.  Shared by the API, the worker, the CLI and the
-pipeline; the job service's own contract (requests, job records, task payloads) is :mod:`shared.schemas.service`.
+``Region``, the study's fixed calibration and the ceiling on pairs per job.  Shared by the API,
+the worker, the CLI and the pipeline; the job service's own contract (requests, job records,
+task payloads) is :mod:`shared.schemas.service`.
 """
 
 from __future__ import annotations
@@ -204,6 +205,11 @@ STUDY_CALIBRATION = Calibration(fx=452.67, fy=452.67, cx=320.0, cy=240.0, baseli
 #: suits its fixed calibration; rectified Navcam depth stays usable (≤ 0.5 m error at 0.25 px)
 #: to about 25 m, and a mast view's ground runs well past 10 m.
 RAW_FRAMES_DEPTH_MAX_M = 25.0
+
+#: Most pairs one job may name, whatever ``Settings.max_pairs_per_job`` says (bounds stored names).
+#: Here rather than with the service's models so that ``Settings`` can bound by it without
+#: building them (the CLI loads the settings but none of the HTTP contract).
+MAX_PAIRS_CEILING = 64
 
 
 class JobOptions(BaseModel):

@@ -22,7 +22,7 @@ from pydantic import (
     model_validator,
 )
 
-from shared.schemas.options import JobOptions, StereoMethod
+from shared.schemas.options import MAX_PAIRS_CEILING, JobOptions, StereoMethod
 
 # --- the job service ----------------------------------------------------------------------
 # Names below are the public contract of the HTTP API (openapi/openapi.json is generated
@@ -55,8 +55,6 @@ IMAGE_KINDS: dict[str, str] = {"png": "image/png", "jpg": "image/jpeg", "tif": "
 INPUT_NAMES: frozenset[str] = frozenset(
     {f"{eye}.{ext}" for eye in ("left", "right") for ext in IMAGE_KINDS} | {"calibration.json"}
 )
-#: Most pairs one job may name, whatever ``Settings.max_pairs_per_job`` says (bounds stored names).
-MAX_PAIRS_CEILING = 64
 #: Stereo methods that run on the ``gpu`` queue when a GPU worker is alive.
 GPU_STEREO_METHODS: frozenset[StereoMethod] = frozenset(
     {StereoMethod.raft, StereoMethod.raft_realtime, StereoMethod.psmnet}

@@ -13,8 +13,8 @@ from uuid import UUID
 
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
-from shared.schemas.options import JobOptions
-from shared.schemas.service import INPUT_NAMES, MAX_PAIRS_CEILING, JobKind, RoverPairsSource, RoverSource
+from shared.schemas.options import MAX_PAIRS_CEILING, JobOptions
+from shared.schemas.service import INPUT_NAMES, JobKind, RoverPairsSource, RoverSource
 
 #: Stored names of multi-pair uploads, camera models and DEMs: ``pair03_left.png``,
 #: ``left_model.json``, ``pair00_right_model.lbl``, ``dem.tif`` (fixed shapes, no client text).

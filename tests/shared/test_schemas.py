@@ -1,4 +1,7 @@
+import subprocess
+import sys
 import uuid
+from pathlib import Path
 
 import pytest
 from pydantic import ValidationError
@@ -15,6 +18,8 @@ from shared.schemas import (
     TaskInputs,
     TaskPayload,
 )
+
+ROOT = Path(__file__).resolve().parents[2]
 
 
 def test_final_statuses():
@@ -128,3 +133,21 @@ def test_footprint_defaults_to_measured_and_a_region_goes_with_footprint_region_
     ):
         with pytest.raises(ValidationError):
             JobOptions.model_validate(bad)
+
+
+def test_options_and_settings_load_without_the_service_models():
+    # The CLI and the pipeline import shared.schemas and shared.config on every run; the HTTP
+    # contract's models load on first use of one of their names, and then every name resolves.
+    code = (
+        "import sys, shared.schemas as s, shared.config; "
+        "print(sorted(m for m in ('shared.schemas.service', 'shared.schemas.tasks') if m in sys.modules)); "
+        "[getattr(s, name) for name in s.__all__]; "
+        "print(sorted(m for m in ('shared.schemas.service', 'shared.schemas.tasks') if m in sys.modules))"
+    )
+    out = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, check=True)
+    assert out.stdout.split("\n")[:2] == ["[]", "['shared.schemas.service', 'shared.schemas.tasks']"]
+    import shared.schemas as schemas
+
+    assert schemas.JobPublic is schemas.service.JobPublic
+    with pytest.raises(AttributeError, match="no attribute 'NoSuchName'"):
+        schemas.NoSuchName  # noqa: B018

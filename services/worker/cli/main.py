@@ -18,21 +18,26 @@ from shared.errors import PipelineError
 COMMANDS = ["demo", "reconstruct", "mosaic", "print-dem", "disparity", "complete", "synth", "fetch", "rectify"]
 
 
-def build_parser() -> argparse.ArgumentParser:
-    """Return the top-level parser with every command registered."""
+def build_parser(only: str | None = None) -> argparse.ArgumentParser:
+    """Return the top-level parser with every command registered, or just ``only`` when given."""
     parser = argparse.ArgumentParser(
         prog="marsprint",
         description="Turn stereo image pairs into 3D-printable terrain models.",
     )
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
-    for name in COMMANDS:
+    for name in COMMANDS if only is None else [only]:
         importlib.import_module(f"services.worker.cli.{name.replace('-', '_')}").register(sub)
     return parser
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the command line; errors the pipeline raises on purpose print one line, no traceback."""
-    args = build_parser().parse_args(argv)
+    argv = sys.argv[1:] if argv is None else list(argv)
+    # A run names its command first (the top level has no options but --help): register only
+    # that one, so a run does not import every other command's modules.  Anything else (no
+    # command, --help, a typo) gets the full parser, whose usage and errors list every command.
+    command = argv[0] if argv and argv[0] in COMMANDS else None
+    args = build_parser(only=command).parse_args(argv)
     try:
         return int(args.func(args))
     except PipelineError as exc:

@@ -17,9 +17,17 @@ from services.worker.pipeline import synth
 ROOT = Path(__file__).resolve().parents[3]
 
 
-def marsprint(*args: str, cwd: Path | None = None) -> subprocess.CompletedProcess[str]:
+def marsprint(*args: str, cwd: Path | None = None, modules_to: Path | None = None) -> subprocess.CompletedProcess[str]:
+    """Run the command line; with ``modules_to``, write the names of every module it loaded there."""
+    entry = ["-m", "services.worker.cli.main"]
+    if modules_to is not None:
+        entry = ["-c", (
+            "import atexit, json, runpy, sys; "
+            f"atexit.register(lambda: open({str(modules_to)!r}, 'w').write(json.dumps(sorted(sys.modules)))); "
+            "runpy.run_module('services.worker.cli.main', run_name='__main__')"
+        )]  # fmt: skip
     return subprocess.run(
-        [sys.executable, "-m", "services.worker.cli.main", *args],
+        [sys.executable, *entry, *args],
         capture_output=True,
         text=True,
         cwd=cwd or ROOT,
@@ -44,6 +52,15 @@ def test_help_lists_every_command() -> None:
         assert "usage:" in sub.stdout
 
 
+def test_unknown_command_names_every_command() -> None:
+    # A run registers only the command it names; anything else gets the full parser's error.
+    res = marsprint("reconstrut", "--left", "x.png")
+    assert res.returncode == 2
+    assert "invalid choice: 'reconstrut'" in res.stderr
+    for cmd in ("demo", "reconstruct", "mosaic", "print-dem", "fetch", "rectify"):
+        assert f"'{cmd}'" in res.stderr
+
+
 @pytest.mark.slow
 def test_reconstruct_writes_watertight_print(scene_dir: Path, tmp_path: Path) -> None:
     out = tmp_path / "out"
@@ -53,9 +70,14 @@ def test_reconstruct_writes_watertight_print(scene_dir: Path, tmp_path: Path) ->
         "--right", str(scene_dir / "right.png"),
         "--calibration", str(scene_dir / "calib.json"),
         "-o", str(out),
+        modules_to=tmp_path / "modules.json",
     )
     assert res.returncode == 0, res.stderr
     assert "Traceback" not in res.stderr
+    # The default (classical) path loads neither torch nor Open3D, nor other commands' modules.
+    loaded = set(json.loads((tmp_path / "modules.json").read_text()))
+    assert "services.worker.cli.reconstruct" in loaded
+    assert not loaded & {"torch", "open3d", "services.worker.cli.mosaic", "shared.schemas.service"}
     for name in (
         "disparity.npy", "disparity.png", "depth.npy", "visible_points.ply", "completed.ply",
         "printable.stl", "printable.obj", "printable.3mf", "metrics.json", "preview.png",
