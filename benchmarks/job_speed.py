@@ -11,8 +11,9 @@ written to ``benchmarks/results/job_speed.json`` (rendered in docs/BENCHMARKS.md
    ``--repeats`` times in one process after one untimed warm-up (a worker serves many jobs per
    process); median and worst total, median per stage, peak RSS.
 2. **Whole process**: ``marsprint reconstruct`` of the same scene written to disk, as a fresh
-   interpreter each time (imports, file loading and every artifact included); median wall time,
-   the child's peak RSS, and whether torch or Open3D were imported (``-X importtime``).
+   interpreter each time (imports, file loading and every artifact included; bytecode cached by
+   one untimed run, as an installed CLI has it); median wall time, the child's peak RSS, and
+   whether torch or Open3D were imported (``-X importtime``).
 
 Figures are medians over the repeats, so one noisy run on a shared machine moves them little;
 CPU seconds (user + system) are given beside wall seconds because they barely move with the
@@ -107,7 +108,12 @@ def whole_process(repeats: int, tmp: Path) -> dict[str, Any]:
         "--calibration" if _has_flag("--calibration") else "--calib",
         str(scene_dir / "calib.json"),
     ]
-    env = dict(os.environ)
+    # Bytecode as an installed CLI has it: written once (here by an untimed run, into a private
+    # cache; the worker image compiles at build), not recompiled in every timed run as it is
+    # where PYTHONDONTWRITEBYTECODE is set (this project's shells): ~70 modules, ~0.05-0.1 s.
+    env = {k: v for k, v in os.environ.items() if k != "PYTHONDONTWRITEBYTECODE"}
+    env["PYTHONPYCACHEPREFIX"] = str(tmp / "bytecode")
+    subprocess.run([*cmd, "-o", str(tmp / "cli-untimed")], check=True, env=env, capture_output=True)
     walls: list[float] = []
     cpus: list[float] = []
     for k in range(repeats):

@@ -24,8 +24,8 @@ def job_speed_section(data: dict[str, Any] | None) -> list[str]:
         f"baseline {base['commit']}, current {cur['commit']}. Warm job: the default 640×480 job on the "
         f"synthetic demo scene, {cur['warm_job']['repeats']} timed repeats after one warm-up in one process; "
         f"whole process: `marsprint reconstruct` of the same scene from files, {cur['whole_process']['repeats']} "
-        "fresh interpreters. Medians; CPU seconds (user + system) beside wall seconds, since the cores are "
-        "shared and wall time moves with other processes' load.",
+        "fresh interpreters (bytecode cached by one untimed run). Medians; CPU seconds (user + system) "
+        "beside wall seconds, since the cores are shared and wall time moves with other processes' load.",
         "",
     ]
     rows = []
