@@ -10,9 +10,9 @@ from __future__ import annotations
 
 import zipfile
 from collections.abc import Mapping, Sequence
+from html import escape
 from pathlib import Path
 from typing import Any
-from xml.sax.saxutils import escape, quoteattr
 
 import numpy as np
 import numpy.typing as npt
@@ -304,7 +304,9 @@ def write_3mf(
     meta_xml = []
     for key, value in (metadata or {}).items():
         name = key if key in _3MF_METADATA else f"marsprint:{key}"
-        meta_xml.append(f"<metadata name={quoteattr(name)}>{escape(str(value))}</metadata>")
+        # html.escape, not xml.sax.saxutils (whose import pulls in urllib.request, ~10 ms of every
+        # cold start): the same entities for text, and names are XML names, free of quotes.
+        meta_xml.append(f'<metadata name="{escape(name)}">{escape(str(value), quote=False)}</metadata>')
     material = np.asarray(~mesh.observed[mesh.faces].all(axis=1), dtype=np.int64)
     observed_hex = "#{:02X}{:02X}{:02X}FF".format(*OBSERVED_RGB)
     inferred_hex = "#{:02X}{:02X}{:02X}FF".format(*INFERRED_RGB)
