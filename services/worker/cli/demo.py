@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from services.worker.cli import imports_without_gc
 from services.worker.cli.common import output_dir, print_summary, stderr_progress
 from services.worker.cli.options import add_job_options, learned_from_args, options_from_args
 from shared.config import get_settings
@@ -25,8 +26,9 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
 
 
 def _run(args: argparse.Namespace) -> int:
-    from services.worker import prepare
-    from services.worker.pipeline import run, synth
+    with imports_without_gc():
+        from services.worker import prepare
+        from services.worker.pipeline import run, synth
 
     settings = get_settings()
     options = options_from_args(args)

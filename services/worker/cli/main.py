@@ -12,6 +12,7 @@ import importlib
 import sys
 from collections.abc import Sequence
 
+from services.worker.cli import imports_without_gc
 from shared.errors import PipelineError
 
 #: Command modules, in the order ``--help`` lists them.
@@ -37,7 +38,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     # that one, so a run does not import every other command's modules.  Anything else (no
     # command, --help, a typo) gets the full parser, whose usage and errors list every command.
     command = argv[0] if argv and argv[0] in COMMANDS else None
-    args = build_parser(only=command).parse_args(argv)
+    with imports_without_gc():
+        parser = build_parser(only=command)
+    args = parser.parse_args(argv)
     try:
         return int(args.func(args))
     except PipelineError as exc:

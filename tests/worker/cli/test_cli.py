@@ -228,3 +228,22 @@ def test_raft_realtime_with_a_checkpoint_reports_iterations_and_time(tmp_path: P
     learned = report["stereo"]["learned"]
     assert learned["iterations"] == 3 and learned["seconds"] > 0 and learned["device"] == "cpu"
     assert learned["weights"] == weights.name
+
+
+def test_imports_without_gc_pauses_the_collector_and_restores_its_state() -> None:
+    import gc
+
+    from services.worker.cli import imports_without_gc
+
+    assert gc.isenabled()
+    with pytest.raises(RuntimeError), imports_without_gc():
+        assert not gc.isenabled()
+        raise RuntimeError("an import failed")
+    assert gc.isenabled()
+    gc.disable()
+    try:
+        with imports_without_gc():
+            assert not gc.isenabled()
+        assert not gc.isenabled()  # a collector paused by the caller stays paused
+    finally:
+        gc.enable()
