@@ -32,7 +32,7 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
 
 
 def _run(args: argparse.Namespace) -> int:
-    with imports_without_gc():
+    with imports_without_gc(freeze=True):
         from services.worker import prepare
         from services.worker.pipeline import run
 

@@ -247,3 +247,11 @@ def test_imports_without_gc_pauses_the_collector_and_restores_its_state() -> Non
         assert not gc.isenabled()  # a collector paused by the caller stays paused
     finally:
         gc.enable()
+    frozen = gc.get_freeze_count()
+    try:
+        with imports_without_gc(freeze=True):
+            held = [[] for _ in range(100)]
+        assert gc.isenabled()
+        assert gc.get_freeze_count() >= frozen + len(held)
+    finally:
+        gc.unfreeze()
