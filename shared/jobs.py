@@ -44,6 +44,7 @@ from shared.schemas import (
     JobStatus,
     RoverPairsSource,
     RoverSource,
+    StatedOptions,
     TaskInputs,
 )
 
@@ -96,7 +97,7 @@ class JobRecord(BaseModel):
     finished_at: float | None = None
     updated_at: float = Field(default_factory=_now)
     cancel_requested: bool = False
-    options: JobOptions = Field(default_factory=JobOptions)
+    options: StatedOptions = Field(default_factory=JobOptions)
     inputs: TaskInputs | None = None
     source: RoverSource | RoverPairsSource | None = None
     #: Pairs of a multi-pair job (0 for one pair or a DEM); their states are in shared.pairs.

@@ -11,7 +11,7 @@ Version 2 renamed ``printable.mode`` → ``printable.print_mode`` and ``approxim
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field
 
@@ -221,6 +221,33 @@ class RectificationReport(BaseModel):
     right_model: dict[str, Any] = _f("Right camera model as read.")
 
 
+class DepthCutReport(BaseModel):
+    """How far a pair with camera models (metric depths) was trusted."""
+
+    model_config = _section(
+        "Pairs with camera models only: the depth cut, from the print tolerance unless depth_max_m was set.",
+        {"by": "print_tolerance", "depth_min_m": 0.05, "depth_max_m": 14.2, "print_tolerance_mm": 0.5,
+         "scale_mm_per_m": 9.8, "max_sigma_m": 0.051, "kept_fraction": 0.71, "print_scale_mm_per_m": 10.4,
+         "max_sigma_print_mm": 0.53},
+    )  # fmt: skip
+
+    by: Literal["print_tolerance", "depth_range"] = _f(
+        "``print_tolerance`` (the range σ at print scale) or ``depth_range`` (the user's depth_max_m)."
+    )
+    depth_min_m: float = _f("Nearest depth kept, metres.")
+    depth_max_m: float = _f("Farthest depth kept, metres (the tolerance cut: the farthest pixel it kept).")
+    print_tolerance_mm: float | None = _f("Largest 1-σ range error kept at print scale, mm.", default=None)
+    scale_mm_per_m: float | None = _f(
+        "Print mm per metre the cut assumed: the print size over the kept points' ground extent.", default=None
+    )
+    max_sigma_m: float | None = _f("Largest 1-σ range error kept, metres.", default=None)
+    kept_fraction: float | None = _f("Pixels with a valid depth that the cut kept.", default=None)
+    print_scale_mm_per_m: float | None = _f(
+        "Print mm per metre of the print as made (its footprint may be smaller than the kept extent).", default=None
+    )
+    max_sigma_print_mm: float | None = _f("Largest 1-σ range error kept, at the print's own scale, mm.", default=None)
+
+
 class StageResources(BaseModel):
     """One stage's wall time and peak resident memory."""
 
@@ -324,7 +351,7 @@ class MetricsReport(BaseModel):
     )
 
     schema_version: int = _f("Layout version of the report.", default=REPORT_SCHEMA_VERSION)
-    options: JobOptions = _f("The options the job ran with (raw frames: with their depth range).")
+    options: JobOptions = _f("The options the job ran with (raw frames: their depth cut is in depth_cut).")
     input: InputReport | None = _f("The pair as given and as matched (absent for DEM prints).", default=None)
     stereo: StereoReport | None = _f("Matcher and disparity metrics (absent for DEM prints).", default=None)
     cloud: CloudReport | None = _f("The visible point cloud (absent for DEM prints).", default=None)
@@ -344,6 +371,7 @@ class MetricsReport(BaseModel):
     )
     approximate_reason: str | None = _f("Why the camera model is approximate.", default=None)
     rectification: RectificationReport | None = _f("Raw frames only: their rectification.", default=None)
+    depth_cut: DepthCutReport | None = _f("Raw frames only: how far their metric depths were trusted.", default=None)
     ground_truth: GroundTruthReport | None = _f("Known geometry only: errors against it.", default=None)
     scene: dict[str, Any] | None = _f("Synthetic scenes only: the scene's parameters.", default=None)
     mosaic: MosaicReport | None = _f("Multi-view jobs only: the pairs fused and the DEM's quality.", default=None)

@@ -9,7 +9,6 @@ sent as ``model_dump(mode="json")`` and re-validated with ``model_validate`` on 
 """
 
 from shared.schemas.options import (
-    RAW_FRAMES_DEPTH_MAX_M,
     STUDY_CALIBRATION,
     Calibration,
     CompletionMethod,
@@ -18,6 +17,7 @@ from shared.schemas.options import (
     OutputFormat,
     PrintMode,
     Region,
+    StatedOptions,
     StereoMethod,
 )
 from shared.schemas.service import (
@@ -79,7 +79,6 @@ __all__ = [
     "PairProgress",
     "PairTaskPayload",
     "PrintMode",
-    "RAW_FRAMES_DEPTH_MAX_M",
     "ReadyStatus",
     "Region",
     "RoverCamera",
@@ -87,6 +86,7 @@ __all__ = [
     "RoverPairsSource",
     "RoverSource",
     "STUDY_CALIBRATION",
+    "StatedOptions",
     "StereoMethod",
     "TaskInputs",
     "TaskPayload",

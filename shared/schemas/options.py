@@ -11,12 +11,13 @@ from __future__ import annotations
 
 import math
 from enum import StrEnum
-from typing import Any
+from typing import Annotated, Any
 
 from pydantic import (
     BaseModel,
     ConfigDict,
     Field,
+    PlainSerializer,
     ValidationError,
     field_validator,
     model_validator,
@@ -200,12 +201,6 @@ class Calibration(BaseModel):
 STUDY_CALIBRATION = Calibration(fx=452.67, fy=452.67, cx=320.0, cy=240.0, baseline_m=0.2432, width=640, height=480)
 
 
-#: Farthest depth kept for raw rover frames when the user sets none, metres.  The study's 10 m
-#: suits its fixed calibration; rectified Navcam depth stays usable (≤ 0.5 m error at 0.25 px)
-#: to about 25 m, and a mast view's ground runs well past 10 m.
-RAW_FRAMES_DEPTH_MAX_M = 25.0
-
-
 class JobOptions(BaseModel):
     """What a user can choose for one reconstruction: each default and bound is stated here only.
 
@@ -273,8 +268,10 @@ class JobOptions(BaseModel):
     depth_max_m: float = Field(
         default=10.0,
         gt=0,
-        description="Farthest depth kept, metres. Default 10 (the study: beyond it Navcam depth error exceeds 1 m); "
-        f"raw rover frames default to {RAW_FRAMES_DEPTH_MAX_M:g} when it is not set.",
+        description="Farthest depth kept, metres. Default 10 (the study: beyond it Navcam depth error exceeds 1 m) "
+        "for pairs without camera models. With camera models (depths metric) and this left unset, the print "
+        "tolerance sets the cut instead: a point is kept while its range sigma at print scale is within it "
+        "(report: depth_cut); set, it is the farthest depth kept and the tolerance cut is off.",
     )
     voxel_resolution: int = Field(
         default=220,
@@ -322,8 +319,16 @@ class JobOptions(BaseModel):
             raise ValueError("a region is given only with footprint=region")
         return self
 
-    def for_raw_frames(self) -> JobOptions:
-        """Return these options for raw rover frames: ``depth_max_m`` defaults to 25 m when not set."""
-        if "depth_max_m" in self.model_fields_set:
-            return self
-        return self.model_copy(update={"depth_max_m": RAW_FRAMES_DEPTH_MAX_M})
+    def stated_depth_max_m(self) -> float | None:
+        """``depth_max_m`` when the user set it, else None (pairs with camera models: the tolerance cut)."""
+        return self.depth_max_m if "depth_max_m" in self.model_fields_set else None
+
+
+def _stated_fields(options: JobOptions) -> dict[str, Any]:
+    return options.model_dump(mode="json", exclude_unset=True)
+
+
+#: ``JobOptions`` in a task message or a stored job record: only the fields the user set are
+#: written, so after re-validation the defaults that depend on the input still apply (``depth_max_m``
+#: of pairs with camera models, :meth:`JobOptions.stated_depth_max_m`).
+StatedOptions = Annotated[JobOptions, PlainSerializer(_stated_fields, return_type=dict)]

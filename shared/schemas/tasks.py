@@ -13,7 +13,7 @@ from uuid import UUID
 
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
-from shared.schemas.options import JobOptions
+from shared.schemas.options import StatedOptions
 from shared.schemas.service import INPUT_NAMES, MAX_PAIRS_CEILING, JobKind, RoverPairsSource, RoverSource
 
 #: Stored names of multi-pair uploads, camera models and DEMs: ``pair03_left.png``,
@@ -87,7 +87,7 @@ class TaskPayload(BaseModel):
 
     job_id: UUID = Field(description="The job's id.")
     kind: JobKind
-    options: JobOptions
+    options: StatedOptions
     inputs: TaskInputs | None = None
     source: RoverSource | RoverPairsSource | None = None
 
@@ -114,7 +114,7 @@ class PairTaskPayload(BaseModel):
 
     job_id: UUID = Field(description="The job's id.")
     index: int = Field(ge=0, lt=MAX_PAIRS_CEILING, description="The pair's position in the job.")
-    options: JobOptions
+    options: StatedOptions
     source: RoverSource | None = Field(default=None, description="The rover pair (one clock).")
     inputs: PairInputs | None = Field(default=None, description="The uploaded pair's stored names.")
 

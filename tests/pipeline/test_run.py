@@ -99,11 +99,10 @@ def test_exception_calibration_and_camera_models_are_exclusive(scene: synth.Synt
         run.reconstruct(job, RunContext(JobOptions(), tmp_path))
 
 
-def test_feature_raw_frames_default_to_the_rover_depth_range() -> None:
-    from shared.schemas import RAW_FRAMES_DEPTH_MAX_M
-
-    assert JobOptions().for_raw_frames().depth_max_m == RAW_FRAMES_DEPTH_MAX_M
-    assert JobOptions(depth_max_m=8.0).for_raw_frames().depth_max_m == 8.0
+def test_feature_a_stated_depth_max_is_told_from_the_default() -> None:
+    # Pairs with camera models cut by the print tolerance unless the user states depth_max_m.
+    assert JobOptions().stated_depth_max_m() is None and JobOptions().depth_max_m == 10.0
+    assert JobOptions(depth_max_m=10.0).stated_depth_max_m() == 10.0
 
 
 def test_feature_raw_frames_are_rectified_then_reconstructed(tmp_path: Path) -> None:
@@ -118,8 +117,8 @@ def test_feature_raw_frames_are_rectified_then_reconstructed(tmp_path: Path) -> 
     assert stages[0] == "rectification" and "rectification" in report.resources.stages
     assert report.rectification is not None and report.rectification.left_model["type"] == "CAHVOR"
     assert report.approximate_camera_model is False
-    # Raw frames default to the rover depth range, as the options in the report say.
-    assert report.options.depth_max_m == 25.0
+    # Raw frames are cut by the print tolerance, as the report's depth_cut says.
+    assert report.depth_cut is not None and report.depth_cut.by == "print_tolerance"
     assert report.printable.watertight is True and report.input.calibration_assumed is False
 
 

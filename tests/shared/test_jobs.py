@@ -33,6 +33,14 @@ def test_record_round_trips_through_a_hash():
     assert JobRecord.from_hash(rec.to_hash()) == rec
 
 
+def test_record_keeps_which_options_the_user_set():
+    # A requeued job must still tell an unset depth_max_m (camera models: the tolerance cut) from a set one.
+    back = JobRecord.from_hash(new_record().to_hash())
+    assert back.options.model_fields_set == {"formats"} and back.options.stated_depth_max_m() is None
+    stated = JobRecord.from_hash(new_record(options=JobOptions(depth_max_m=10.0)).to_hash())
+    assert stated.options.stated_depth_max_m() == 10.0
+
+
 def test_create_then_get(jobs):
     rec = new_record()
     jobs.create(rec)

@@ -79,6 +79,10 @@ def test_task_payload_round_trip_and_kind_rules():
         inputs=TaskInputs(left="left.png", right="right.png"),
     )
     assert TaskPayload.model_validate(payload.model_dump(mode="json")) == payload
+    # Options travel as the user set them, so the worker still tells an unset depth_max_m from a set one.
+    for options, stated in ((JobOptions(print_size_mm=80.0), None), (JobOptions(depth_max_m=10.0), 10.0)):
+        sent = TaskPayload(job_id=uuid.uuid4(), kind=JobKind.upload, options=options, inputs=payload.inputs)
+        assert TaskPayload.model_validate(sent.model_dump(mode="json")).options.stated_depth_max_m() == stated
     with pytest.raises(ValidationError, match="needs inputs"):
         TaskPayload(job_id=uuid.uuid4(), kind=JobKind.upload, options=JobOptions())
     with pytest.raises(ValidationError, match="needs a source"):

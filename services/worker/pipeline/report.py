@@ -84,6 +84,8 @@ class StageOutputs:
     printed : PrintableResult
     rectified : (RectifiedPair, (CameraModel, CameraModel)) or None
         For raw frames: the rectification and the models it used.
+    depth_cut : dict or None
+        Raw frames cut by the print tolerance: ``depth_cut.metric_depth_cut``'s figures.
     """
 
     grey_left: np.ndarray
@@ -95,6 +97,7 @@ class StageOutputs:
     completed: CompletionResult
     printed: PrintableResult
     rectified: tuple[RectifiedPair, tuple[CameraModel, CameraModel]] | None = None
+    depth_cut: dict[str, Any] | None = None
 
 
 def measure(
@@ -167,6 +170,7 @@ def measure(
         sections["credit"] = NASA_CREDIT
     if out.rectified is not None:
         sections.update(_rectification(*out.rectified))
+        sections["depth_cut"] = _depth_cut(out.depth_cut, out.depth_range, printed.transform)
     if job.ground_truth is not None:
         sections["ground_truth"] = _ground_truth(job.ground_truth, out.match.disparity, mesh, w0, params)
     if job.scene is not None:
@@ -310,6 +314,21 @@ def _rectification(pair: RectifiedPair, models: tuple[CameraModel, CameraModel])
     if approximate:
         out["approximate_reason"] = APPROXIMATE_REASON
     return out
+
+
+def _depth_cut(cut: dict[str, Any] | None, depth_range: tuple[float, float], transform: np.ndarray) -> dict[str, Any]:
+    """Return the report's ``depth_cut``: the print tolerance's cut, or the user's depth range, of metric pairs."""
+    if cut is None:
+        return {"by": "depth_range", "depth_min_m": depth_range[0], "depth_max_m": depth_range[1]}
+    # Print mm per real metre along the print's x axis (the top's scale; z may be exaggerated).
+    scale = float(np.linalg.norm(np.asarray(transform)[0, :3]))
+    return {
+        "by": "print_tolerance",
+        "depth_min_m": depth_range[0],
+        **cut,
+        "print_scale_mm_per_m": scale,
+        "max_sigma_print_mm": cut["max_sigma_m"] * scale,
+    }
 
 
 def _ground_truth(

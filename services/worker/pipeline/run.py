@@ -17,7 +17,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from services.worker.pipeline import completion, export, printable, report, stereo
+from services.worker.pipeline import completion, depth_cut, export, printable, report, stereo
 from services.worker.pipeline.learned.runtime import LearnedConfig
 from services.worker.pipeline.params import DEFAULT_PARAMS, PipelineParams
 from services.worker.pipeline.progress import CancelFn, ProgressFn, never_cancel, no_progress
@@ -138,20 +138,33 @@ def reconstruct(job: RunInput, ctx: RunContext) -> MetricsReport:
             job.left, job.right, calib, params.inputs, max_work_pixels=ctx.max_work_pixels
         )
         work_calib = prepared or calib
-    depth_range = (options.depth_min_m, options.depth_max_m)
+    # Camera models make depths metric: unless depth_max_m is set, the print tolerance cuts the far field.
+    tolerance = rectified is not None and options.stated_depth_max_m() is None
+    depth_range = (options.depth_min_m, math.inf if tolerance else options.depth_max_m)
     with _stage(ctx, clock, "stereo"):
         match = stereo.match_pair(
             grey_l, grey_r, options.stereo, params.stereo, calib=work_calib,
             max_disparity=_scaled_max_disparity(options.max_disparity, grey_l.shape[1], w0),
             depth_range_m=depth_range, iters=options.raft_iters, learned=ctx.learned, learned_params=params.learned,
-            with_sigma=False,  # the single-pair print uses no per-pixel sigma (mosaic.pair_points does)
+            with_sigma=tolerance,  # only the tolerance cut uses the per-pixel sigma
         )  # fmt: skip
     with _stage(ctx, clock, "depth"):
         depth = completion.depth_from_disparity(match.disparity, work_calib)
         depth = np.where((depth > depth_range[0]) & (depth < depth_range[1]), depth, np.nan).astype(np.float32)
+        cut = None
+        if tolerance:
+            depth, cut = depth_cut.metric_depth_cut(
+                depth, match.sigma_px, work_calib, job.up, options.print_size_mm, params
+            )  # fmt: skip
+            depth_range = (depth_range[0], float(np.nextafter(cut["depth_max_m"], math.inf)))
     with _stage(ctx, clock, "completion"):
         cloud_params = params.cloud.model_copy(update={"depth_min_m": depth_range[0], "depth_max_m": depth_range[1]})
-        completed = completion.complete_surface(depth, work_calib, options.completion, params.completion, cloud_params)
+        # Past the tolerance cut lies ground the print cannot show: the completion fills holes but extrapolates
+        # nothing into it (on sol 395 even 8 cells into the cut's ragged fringe took it from 5 s to 107 s).
+        fills = params.completion
+        if cut is not None:
+            fills = fills.model_copy(update={"terrain_max_extrapolation": 0.0})
+        completed = completion.complete_surface(depth, work_calib, options.completion, fills, cloud_params)
     with _stage(ctx, clock, "printable"):
         printed = printable.make_printable(
             completed.mesh, options.print_mode, params.printing, up=job.up, print_size_mm=options.print_size_mm,
@@ -166,7 +179,7 @@ def reconstruct(job: RunInput, ctx: RunContext) -> MetricsReport:
         )  # fmt: skip
     with _stage(ctx, clock, "metrics"):
         stages = report.StageOutputs(
-            grey_l, grey_r, work_calib, job.calibration is None, match, depth_range, completed, printed, rectified
+            grey_l, grey_r, work_calib, job.calibration is None, match, depth_range, completed, printed, rectified, cut
         )
         sections = report.measure(job, options, params.metrics, stages, (w0, h0))
     with _stage(ctx, clock, "preview"):
@@ -189,7 +202,7 @@ def _stage(ctx: RunContext, clock: StageClock, name: str) -> Any:
 def _rectified(
     job: RunInput, ctx: RunContext, clock: StageClock
 ) -> tuple[RunInput, JobOptions, tuple[RectifiedPair, tuple[CameraModel, CameraModel]] | None]:
-    # Raw frames with camera models: rectify, orient by the rover frame, widen the depth range.
+    # Raw frames with camera models: rectify, orient by the rover frame.
     if job.camera_models is None:
         return job, ctx.options, None
     if job.calibration is not None:
@@ -203,7 +216,7 @@ def _rectified(
     rectified_job = RunInput(
         pair.left, pair.right, pair.calib, None, up, job.source, job.ground_truth, job.scene
     )
-    return rectified_job, ctx.options.for_raw_frames(), (pair, job.camera_models)
+    return rectified_job, ctx.options, (pair, job.camera_models)
 
 
 def _scaled_max_disparity(max_disparity: int | None, work_width: int, input_width: int) -> int | None:

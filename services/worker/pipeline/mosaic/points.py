@@ -13,17 +13,17 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from services.worker.pipeline import completion, stereo
+from services.worker.pipeline.depth_cut import camera_ground, print_scale_mm_per_m, range_sigma, tolerance_cut
 from services.worker.pipeline.geometry.dem import FramePoints
 from services.worker.pipeline.mosaic.frames import CAMERA_FRAME, camera_to_rover_enu, rover_frame_name
-from services.worker.pipeline.params import PipelineParams
-from services.worker.pipeline.params_mosaic import MosaicParams
-from services.worker.pipeline.types import BoolArray, FloatArray
+from services.worker.pipeline.types import FloatArray
 from shared.errors import CancelledError, InputError, NoValidDepthError
 from shared.schemas import STUDY_CALIBRATION
 
 if TYPE_CHECKING:
     from services.worker.pipeline.run import RunContext, RunInput
 
+# The depth cut's functions are re-exported for the mosaic modules that import them from here.
 __all__ = ["pair_points", "print_scale_mm_per_m", "tolerance_cut"]
 
 #: Progress fraction of one pair's work reached when each step starts.
@@ -81,7 +81,6 @@ def pair_points(job: RunInput, ctx: RunContext, *, pair_id: str) -> FramePoints:
             rotation = np.asarray(pair.rotation_cam_to_rover, dtype=np.float64)
             translation = np.asarray(pair.info["translation_cam_to_rover_m"], dtype=np.float64)
         rect_info = {"residuals": pair.residuals, "approximate_camera_model": pair.info.get("approximate")}
-        options = options.for_raw_frames()
     _begin(ctx, "inputs")
     h0, w0 = left.shape[:2]
     assumed = calib is None
@@ -104,14 +103,15 @@ def pair_points(job: RunInput, ctx: RunContext, *, pair_id: str) -> FramePoints:
     fb = work.fx * work.baseline_m
     z = np.where(valid, fb / np.where(valid, disp, 1.0), np.nan)
     rays = completion.pixel_rays(uu.astype(np.float64), vv.astype(np.float64), work)  # (h, w, 3), unit z
-    ray_len = np.linalg.norm(rays, axis=-1)
-    rng = z * ray_len  # distance from the camera centre, metres
+    rng = z * np.linalg.norm(rays, axis=-1)  # distance from the camera centre, metres
     sig_d = sigma_d if sigma_d is not None else np.full(z.shape, params.stereo.sigma_floor_px)
-    # sigma_z = z^2 sigma_d / (f B), along the ray: the range error scales by the ray length.
-    sigma_r = z**2 * sig_d / fb * ray_len
-    keep = valid & np.isfinite(sig_d) & (rng > params.mosaic.min_range_m)
-    if job.camera_models is None:
-        keep &= (z > depth_range[0]) & (z < depth_range[1])
+    sigma_r = range_sigma(z, sig_d, rays, work)
+    keep = valid & np.isfinite(sig_d) & (rng > params.mosaic.min_range_m) & (z > depth_range[0])
+    # Camera models make depths metric: the print tolerance sets the far cut unless the user set
+    # depth_max_m; an upload keeps its depth range (JobOptions.depth_min_m/max_m), as a single-pair job does.
+    depth_max = options.depth_max_m if job.camera_models is None else options.stated_depth_max_m()
+    if depth_max is not None:
+        keep &= z < depth_max
     points_cam = rays * z[..., None]
     if not keep.any():
         raise NoValidDepthError(f"pair {pair_id}: no point with a valid depth", pair_id=pair_id)
@@ -137,11 +137,9 @@ def pair_points(job: RunInput, ctx: RunContext, *, pair_id: str) -> FramePoints:
         for key in ("site", "drive", "rover_xyz", "rover_attitude"):
             info[key] = source.get(key)
     else:
-        enu, centre = _camera_ground(pts, grid_keep, job.up, params)
+        enu, centre = camera_ground(pts, grid_keep, job.up, params)
         frame = CAMERA_FRAME
-    # Camera models make depths metric and the print tolerance decides how far to trust them; an
-    # upload keeps its depth range (JobOptions.depth_min_m/max_m), as a single-pair job does.
-    if job.camera_models is not None:
+    if job.camera_models is not None and depth_max is None:
         scale_keep, cut = tolerance_cut(enu, sig, options.print_size_mm, params.mosaic)
         enu, sig, cols = enu[scale_keep], sig[scale_keep], cols[scale_keep]
         info["tolerance_cut"] = cut
@@ -172,89 +170,3 @@ def _colours(image: np.ndarray, shape: tuple[int, ...]) -> np.ndarray:
     if img.shape[:2] != tuple(shape[:2]):
         img = np.asarray(cv2.resize(img, (int(shape[1]), int(shape[0])), interpolation=cv2.INTER_AREA))
     return np.ascontiguousarray(img[..., :3])
-
-
-def _camera_ground(
-    points_cam: FloatArray, grid_keep: BoolArray, up: np.ndarray | None, params: PipelineParams
-) -> tuple[FloatArray, FloatArray]:
-    """Points and camera centre in the camera's robust ground frame (the printable stage's own)."""
-    from services.worker.pipeline.geometry.transform import apply_transform
-    from services.worker.pipeline.printable.frame import ground_frame
-
-    faces = _grid_faces(grid_keep)
-    if faces.shape[0] == 0:
-        raise NoValidDepthError("too few neighbouring valid pixels to find the ground plane")
-    transform = ground_frame(points_cam, faces, params.printing, up=up)
-    return apply_transform(transform, points_cam), apply_transform(transform, np.zeros((1, 3)))[0]
-
-
-def _grid_faces(keep: BoolArray) -> np.ndarray:
-    """(m, 3) int64 triangles over neighbouring kept grid cells, indexed as ``points[keep]``."""
-    index = np.full(keep.shape, -1, dtype=np.int64)
-    index[keep] = np.arange(int(keep.sum()))
-    a, b, c, d = index[:-1, :-1], index[:-1, 1:], index[1:, :-1], index[1:, 1:]
-    quad = (a >= 0) & (b >= 0) & (c >= 0) & (d >= 0)
-    return np.concatenate([np.stack([a[quad], c[quad], b[quad]], 1), np.stack([b[quad], c[quad], d[quad]], 1)]).astype(
-        np.int64
-    )
-
-
-def print_scale_mm_per_m(points: FloatArray, print_size_mm: float, params: MosaicParams) -> float:
-    """Print millimetres per metre of ground: the print's longest side over the points' (e, n) extent.
-
-    Parameters
-    ----------
-    points : (N, 3) float64, metres, (e, n, u)
-    print_size_mm : float
-    params : MosaicParams
-        ``extent_percentile`` trims stray points from the extent.
-
-    Returns
-    -------
-    float
-        mm per m (inf when the extent is zero).
-    """
-    p = params.extent_percentile
-    lo, hi = np.percentile(points[:, :2], [p, 100.0 - p], axis=0)
-    extent = float(np.max(hi - lo))
-    return print_size_mm / extent if extent > 0 else float("inf")
-
-
-def tolerance_cut(
-    points: FloatArray, sigma: FloatArray, print_size_mm: float, params: MosaicParams
-) -> tuple[BoolArray, dict[str, Any]]:
-    """Keep the points whose range σ at print scale is within ``params.print_tolerance_mm``.
-
-    The print scale follows the extent of what is kept, and the extent shrinks as far (large
-    σ) points go, so the cut is repeated ``tolerance_rounds`` times.
-
-    Parameters
-    ----------
-    points : (N, 3) float64, metres, (e, n, u)
-    sigma : (N,) float64, metres
-        1-σ range error of each point.
-    print_size_mm : float
-        The print's longest side.
-    params : MosaicParams
-
-    Returns
-    -------
-    keep : (N,) bool
-    info : dict
-        ``print_tolerance_mm``, ``scale_mm_per_m``, ``max_sigma_m`` (the σ kept at most) and
-        ``kept_fraction``.
-    """
-    keep = np.isfinite(sigma)
-    scale = float("inf")
-    for _ in range(params.tolerance_rounds):
-        if keep.sum() < 3:
-            break
-        scale = print_scale_mm_per_m(points[keep], print_size_mm, params)
-        keep = np.isfinite(sigma) & (sigma * scale <= params.print_tolerance_mm)
-    info = {
-        "print_tolerance_mm": params.print_tolerance_mm,
-        "scale_mm_per_m": scale,
-        "max_sigma_m": params.print_tolerance_mm / scale if np.isfinite(scale) and scale > 0 else None,
-        "kept_fraction": float(keep.mean()) if keep.size else 0.0,
-    }
-    return keep, info
