@@ -10,7 +10,7 @@ import pytest
 from scipy.spatial import cKDTree
 
 from services.worker.pipeline.camera.model import ROVER_NAV_FRAME, CameraModel
-from services.worker.pipeline.geometry.dem import jpl_to_enu
+from services.worker.pipeline.geometry.dem import FramePoints, jpl_to_enu
 from services.worker.pipeline.mosaic import pair_points, reconstruct_mosaic
 from services.worker.pipeline.mosaic.points import tolerance_cut
 from services.worker.pipeline.params import DEFAULT_PARAMS
@@ -97,6 +97,23 @@ def test_camera_models_put_points_in_the_rover_frame_on_the_true_surface(
     assert near.mean() > 0.8 and np.median(dz) < 0.03
     # Forward is +n, up is +u: the points lie ahead of and below the camera.
     assert fp.points.shape[0] > 500 and np.median(fp.points[:, 1]) > 0.3 and np.median(fp.points[:, 2]) < 0.5
+
+
+def test_a_stated_depth_max_replaces_the_tolerance_cut_of_camera_models(scene: SyntheticScene, tmp_path: Path) -> None:
+    models, axes = rover_rig(scene)
+    job = RunInput(scene.left, scene.right, camera_models=models)
+    axis = jpl_to_enu((axes @ [0.0, 0.0, 1.0])[None, :])[0]  # the optical axis in (e, n, u)
+
+    def depths(fp: FramePoints) -> np.ndarray:
+        return np.asarray((fp.points - fp.camera_center) @ axis)
+
+    cut = pair_points(job, _ctx(tmp_path), pair_id="a")
+    assert "tolerance_cut" in cut.info
+    reach = float(depths(cut).max())
+    far = 0.5 * (reach + float(np.nanmax(scene.depth_gt)))
+    fp = pair_points(job, _ctx(tmp_path, depth_max_m=far), pair_id="a")
+    assert "tolerance_cut" not in fp.info
+    assert reach < depths(fp).max() < far  # the far field is back, up to the stated depth
 
 
 def test_the_tolerance_cut_keeps_what_the_print_can_show() -> None:
