@@ -12,7 +12,6 @@ from typing import TYPE_CHECKING, Any
 
 from shared.schemas.options import (
     MAX_PAIRS_CEILING,
-    RAW_FRAMES_DEPTH_MAX_M,
     STUDY_CALIBRATION,
     Calibration,
     CompletionMethod,
@@ -21,6 +20,7 @@ from shared.schemas.options import (
     OutputFormat,
     PrintMode,
     Region,
+    StatedOptions,
     StereoMethod,
 )
 
@@ -111,7 +111,6 @@ __all__ = [
     "PairProgress",
     "PairTaskPayload",
     "PrintMode",
-    "RAW_FRAMES_DEPTH_MAX_M",
     "ReadyStatus",
     "Region",
     "RoverCamera",
@@ -119,6 +118,7 @@ __all__ = [
     "RoverPairsSource",
     "RoverSource",
     "STUDY_CALIBRATION",
+    "StatedOptions",
     "StereoMethod",
     "TaskInputs",
     "TaskPayload",
