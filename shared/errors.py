@@ -127,6 +127,13 @@ class ImageTooLargeError(InputError):
 
     code = "image_too_large"
 
+    @classmethod
+    def check(cls, name: str, width: int, height: int, max_pixels: int) -> None:
+        """Raise unless ``width × height`` is within ``max_pixels`` (API header check, worker decoder)."""
+        if width * height > max_pixels:
+            detail = f"{name} is {width}x{height} = {width * height} pixels; the limit is {max_pixels}"
+            raise cls(detail, name=name, width=width, height=height, max_pixels=max_pixels)
+
 
 class ImageSizeMismatchError(InputError):
     """Left and right images differ in size."""

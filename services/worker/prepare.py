@@ -199,35 +199,28 @@ def load_image(source: str | Path | bytes, *, name: str, max_pixels: int) -> npt
         try:
             data = Path(source).read_bytes()
         except OSError as exc:
-            raise ImageFormatError(f"{name}: cannot read file ({exc.strerror})", file=name) from None
+            raise ImageFormatError(f"{name}: cannot read file ({exc.strerror})", name=name) from None
     try:
         im = Image.open(io.BytesIO(data))
     except Image.DecompressionBombError as exc:
-        raise ImageTooLargeError(f"{name}: {exc}", file=name, max_pixels=max_pixels) from None
+        raise ImageTooLargeError(f"{name}: {exc}", name=name, max_pixels=max_pixels) from None
     except (UnidentifiedImageError, OSError, SyntaxError, ValueError) as exc:
-        raise ImageFormatError(f"{name}: not a readable PNG, JPEG or TIFF image ({exc})", file=name) from None
+        raise ImageFormatError(f"{name}: not a readable PNG, JPEG or TIFF image ({exc})", name=name) from None
     with im:
         width, height = im.size
-        if width * height > max_pixels:
-            raise ImageTooLargeError(
-                f"{name}: {width}x{height} = {width * height} pixels exceeds the limit of {max_pixels}",
-                file=name,
-                width=width,
-                height=height,
-                max_pixels=max_pixels,
-            )
+        ImageTooLargeError.check(name, width, height, max_pixels)
         if im.format not in ACCEPTED_FORMATS:
             raise ImageFormatError(
-                f"{name}: format {im.format} is not accepted (PNG, JPEG or TIFF)", file=name, format=im.format
+                f"{name}: format {im.format} is not accepted (PNG, JPEG or TIFF)", name=name, format=im.format
             )
         wide_colour = _is_16bit_colour(im, data)
         try:
             im.load()
             arr = _pil_to_array(im, name)
         except Image.DecompressionBombError as exc:
-            raise ImageTooLargeError(f"{name}: {exc}", file=name, max_pixels=max_pixels) from None
+            raise ImageTooLargeError(f"{name}: {exc}", name=name, max_pixels=max_pixels) from None
         except (OSError, SyntaxError, ValueError, EOFError) as exc:
-            raise ImageFormatError(f"{name}: truncated or corrupt image data ({exc})", file=name) from None
+            raise ImageFormatError(f"{name}: truncated or corrupt image data ({exc})", name=name) from None
     if wide_colour:
         arr = _decode_16bit_colour(data, name)
     return arr
@@ -251,7 +244,7 @@ def _decode_16bit_colour(data: bytes, name: str) -> npt.NDArray[np.uint16]:
     buf = np.frombuffer(data, dtype=np.uint8)
     arr = cv2.imdecode(buf, cv2.IMREAD_UNCHANGED)
     if arr is None or arr.ndim != 3 or arr.dtype != np.uint16:
-        raise ImageFormatError(f"{name}: 16-bit colour image could not be decoded", file=name)
+        raise ImageFormatError(f"{name}: 16-bit colour image could not be decoded", name=name)
     # OpenCV returns BGR(A); the pipeline works in RGB.
     return np.ascontiguousarray(arr[:, :, 2::-1])
 
@@ -269,9 +262,9 @@ def _pil_to_array(im: Any, name: str) -> npt.NDArray[np.uint8 | np.uint16]:
     if mode == "I":
         arr = np.asarray(im)
         if arr.size and (arr.min() < 0 or arr.max() > 65535):
-            raise ImageFormatError(f"{name}: 32-bit integer pixels outside 0..65535", file=name, mode=mode)
+            raise ImageFormatError(f"{name}: 32-bit integer pixels outside 0..65535", name=name, mode=mode)
         return arr.astype(np.uint16)
-    raise ImageFormatError(f"{name}: pixel mode {mode} is not supported (8/16-bit grey or RGB)", file=name, mode=mode)
+    raise ImageFormatError(f"{name}: pixel mode {mode} is not supported (8/16-bit grey or RGB)", name=name, mode=mode)
 
 
 def load_dem(path: str | Path, *, max_pixels: int) -> Dem:

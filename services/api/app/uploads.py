@@ -129,13 +129,7 @@ def image_info(data: bytes, name: str, *, max_pixels: int, max_bytes: int) -> Im
     width, height = _png_size(data, name) if ext == "png" else _pillow_size(data, ext, name, max_pixels)
     if width < 2 or height < 2:
         raise ImageFormatError(f"{name} is {width}x{height}; a stereo image needs at least 2x2 pixels", name=name)
-    if width * height > max_pixels:
-        raise ImageTooLargeError(
-            f"{name} is {width}x{height} = {width * height} pixels; the limit is {max_pixels}",
-            name=name,
-            width=width,
-            height=height,
-        )
+    ImageTooLargeError.check(name, width, height, max_pixels)
     return ImageInfo(ext, width, height)
 
 
