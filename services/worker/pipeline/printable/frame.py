@@ -93,23 +93,40 @@ def ground_frame(
 
 
 def _robust_plane(points: FloatArray, weights: FloatArray, params: PrintParams) -> tuple[FloatArray, FloatArray]:
-    """Robust centre and normal of (3, m) points (coordinate rows) with (m,) weights."""
-    w = weights / weights.sum()
-    centre = points @ w
-    normal = np.array([0.0, 1.0, 0.0])
-    # The same operations as d = points − centre, (d · w) @ d.T, |n @ d| and the Cauchy weights,
-    # written into buffers reused across the rounds (allocation was half of each round).  The
-    # buffers keep the points' memory order ((m, 3) rows): BLAS rounds a product by its layout.
-    d, weighted = np.empty_like(points), np.empty_like(points)  # empty_like keeps the order
-    scaled = np.empty_like(weights)
+    """Robust centre and normal of (3, m) points (coordinate rows) with (m,) weights.
+
+    Each round's weighted centre and covariance come from one matrix-vector product over the
+    points' first and second moments about the plain weighted centroid, taken once, instead of
+    re-centring and multiplying the points every round.  About that centroid the moments are of
+    the spread's own size, so the covariance loses no digits that matter: the fit agrees with the
+    re-centred one to rounding (~1e-13 relative).  The products are ``einsum``'s single-threaded
+    loops: a BLAS call this thin (9 rows) spends more on waking its threads than on the sum.
+    """
+    origin = points @ (weights / weights.sum())
+    moments = np.empty((len(_PAIRS) + 3, points.shape[1]))
+    offset = np.subtract(points, origin[:, None], out=moments[:3])  # (3, m) metres from the centroid
+    for row, (i, j) in enumerate(_PAIRS, start=3):
+        np.multiply(offset[i], offset[j], out=moments[row])
+    pairs = tuple(np.array(_PAIRS).T)
+
+    def centred(w: FloatArray) -> tuple[FloatArray, FloatArray]:
+        """Return the w-weighted centre (relative to ``origin``) and the covariance about it."""
+        sums = np.einsum("km,m->k", moments, w) / w.sum()
+        shift = sums[:3]
+        second = np.empty((3, 3))
+        second[pairs] = sums[3:]
+        second[pairs[::-1]] = sums[3:]
+        return shift, second - np.outer(shift, shift)
+
+    shift, normal, w = np.zeros(3), np.array([0.0, 1.0, 0.0]), weights
+    residual, scaled = np.empty_like(weights), np.empty_like(weights)
     for _ in range(params.ground_iterations):
-        centre = (points @ w) / w.sum()
-        np.subtract(points, centre[:, None], out=d)
-        np.multiply(d, w, out=weighted)
-        cov = weighted @ d.T
+        shift, cov = centred(w)
         _, vecs = np.linalg.eigh(cov)
         normal = vecs[:, 0]
-        residual = np.abs(normal @ d)
+        np.einsum("i,im->m", normal, offset, out=residual)
+        residual -= float(normal @ shift)
+        np.abs(residual, out=residual)
         sigma = 1.4826 * _median(residual)
         if sigma <= 0:
             break
@@ -117,11 +134,15 @@ def _robust_plane(points: FloatArray, weights: FloatArray, params: PrintParams) 
         np.square(scaled, out=scaled)
         scaled += 1.0
         w = np.divide(weights, scaled)
-    offset = points - centre[:, None]
-    spread = np.linalg.eigvalsh((offset * (weights / weights.sum())) @ offset.T)
+    mean, cov = centred(weights)
+    spread = np.linalg.eigvalsh(cov + np.outer(shift - mean, shift - mean))  # the covariance about the centre
     if spread[1] <= 1e-12 * max(spread[2], 1e-300):
         raise DegenerateGeometryError("surface is a line or a point: no ground plane", eigenvalues=spread.tolist())
-    return centre, normal
+    return origin + shift, normal
+
+
+#: The (i, j) coordinate pairs of a symmetric 3×3 second moment's upper triangle.
+_PAIRS = ((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2))
 
 
 def _median(values: FloatArray) -> float:
