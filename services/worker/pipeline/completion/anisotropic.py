@@ -17,8 +17,8 @@ from __future__ import annotations
 
 import numpy as np
 from scipy import sparse
-from scipy.sparse import linalg as sparse_linalg
 
+from services.worker.pipeline.geometry.linsolve import solve_spd
 from services.worker.pipeline.types import BoolArray, FloatArray, IntArray
 
 __all__ = ["anisotropic_fill", "strike_weights"]
@@ -111,9 +111,7 @@ def anisotropic_fill(
         edge_weights.append(weight[ok])
     head, tail, weight = np.concatenate(heads), np.concatenate(tails), np.concatenate(edge_weights)
     n = rows * cols
-    adjacency = sparse.coo_matrix(
-        (np.r_[weight, weight], (np.r_[head, tail], np.r_[tail, head])), shape=(n, n)
-    ).tocsr()
+    adjacency = sparse.coo_matrix((np.r_[weight, weight], (np.r_[head, tail], np.r_[tail, head])), shape=(n, n)).tocsr()
     laplacian = (sparse.diags(np.asarray(adjacency.sum(axis=1)).ravel()) - adjacency).tocsr()
     unknown = np.flatnonzero(region.ravel())
     known = np.flatnonzero(observed.ravel())
@@ -121,7 +119,5 @@ def anisotropic_fill(
     out[known] = values.ravel()[known]
     if unknown.size:
         rhs = -(laplacian[unknown][:, known] @ out[known])
-        out[unknown] = sparse_linalg.spsolve(
-            laplacian[unknown][:, unknown].tocsc(), rhs, permc_spec="MMD_AT_PLUS_A"
-        )
+        out[unknown] = solve_spd(laplacian[unknown][:, unknown], rhs)
     return out.reshape(values.shape)

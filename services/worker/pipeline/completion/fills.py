@@ -10,9 +10,9 @@ from __future__ import annotations
 
 import numpy as np
 from scipy import ndimage, sparse
-from scipy.sparse import linalg as sparse_linalg
 
 from services.worker.pipeline.completion.anisotropic import anisotropic_fill, strike_weights
+from services.worker.pipeline.geometry.linsolve import solve_spd
 from services.worker.pipeline.types import BoolArray, FloatArray, IntArray
 
 __all__ = ["DistanceTransform", "blend_fills", "gradient_correlation_length", "inpaint_residual", "within_relief"]
@@ -107,8 +107,7 @@ def inpaint_residual(residual: FloatArray, observed: BoolArray, region: BoolArra
         head = lap[unknown]
         system = (head @ lap + head / tension_cells**2).tocsr()
         rhs = -(system[:, known] @ out[known])
-        # The system is symmetric: a symmetric fill-reducing ordering factorises ~15 % faster.
-        out[unknown] = sparse_linalg.spsolve(system[:, unknown].tocsc(), rhs, permc_spec="MMD_AT_PLUS_A")
+        out[unknown] = solve_spd(system[:, unknown], rhs)
     return out.reshape(residual.shape)
 
 
@@ -237,9 +236,9 @@ def conservative_fill(
     out[known] = w.ravel()[known]
     if unknown.size:
         screen = 1.0 / (max(length_cells, 1.0) * np.maximum(distance.ravel()[unknown], 1.0))
-        system = (lap[unknown][:, unknown] + sparse.diags(screen)).tocsc()
+        system = lap[unknown][:, unknown] + sparse.diags(screen)
         rhs = screen * nearest.ravel()[unknown] - lap[unknown][:, known] @ out[known]
-        out[unknown] = sparse_linalg.spsolve(system, rhs, permc_spec="MMD_AT_PLUS_A")
+        out[unknown] = solve_spd(system, rhs)
     return out.reshape(w.shape)
 
 

@@ -13,10 +13,10 @@ from typing import Any
 
 import numpy as np
 from scipy import ndimage, sparse
-from scipy.sparse.linalg import spsolve
 
 from services.worker.pipeline.checks import check_shape
 from services.worker.pipeline.geometry.heightfield import MaskedLayout, masked_layout
+from services.worker.pipeline.geometry.linsolve import solve_spd
 from services.worker.pipeline.geometry.transform import affine
 from services.worker.pipeline.geometry.verdict import check_printable
 from services.worker.pipeline.params import PrintParams
@@ -243,6 +243,5 @@ def harmonic_fill(heights: FloatArray, known: BoolArray, *, needed: BoolArray | 
         ),
         shape=(n_unknown, n_unknown),
     )
-    # Minimum-degree ordering of the symmetric pattern: ~25 % faster than COLAMD here, same solution.
-    out[unknown] = spsolve(matrix.tocsc(), rhs[unknown], permc_spec="MMD_AT_PLUS_A")
+    out[unknown] = solve_spd(matrix, rhs[unknown])
     return out
