@@ -155,7 +155,7 @@ def measure(
             "print_mode": options.print_mode.value,
             **printability_metrics.printability_metrics(printed.mesh, printed.report),
             "repair_deviation": printability_metrics.repair_deviation(
-                apply_transform(printed.transform, mesh.vertices[mesh.observed]), printed.mesh
+                apply_transform(printed.transform, mesh.vertices[mesh.observed]), printed.mesh, grid=printed.grid
             ),
             **_footprint_figures(printed.report),
         },
@@ -232,7 +232,9 @@ def measure_dem(
             "print_mode": "solid",
             **figures,
             "measured_fraction": 1.0 - figures["inferred_fraction"],
-            "repair_deviation": printability_metrics.repair_deviation(_on_footprint(mapped, printed), mesh),
+            "repair_deviation": printability_metrics.repair_deviation(
+                _on_footprint(mapped, printed), mesh, grid=printed.grid
+            ),
             "sigma_top_mm": _spread(sigma_mm),
             "sigma_top_cm": _spread(sigma_mm / z_scale * 100.0),
             **_footprint_figures(printed.report),

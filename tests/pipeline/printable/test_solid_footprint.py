@@ -87,3 +87,23 @@ def test_a_region_in_the_ground_frame_and_one_outside_the_terrain():
         make_printable(sheet, "solid", PARAMS, footprint="region")
     with pytest.raises(InputError, match="footprint"):
         make_printable(sheet, "solid", PARAMS, footprint="hexagon")
+
+
+@pytest.mark.parametrize("footprint", ["measured", "disc"])
+def test_the_solid_hands_on_the_masked_grid_its_mesh_is_recognised_as(footprint):
+    from services.worker.pipeline.geometry.distance import point_mesh_distance
+    from services.worker.pipeline.geometry.heightfield import masked_grid
+
+    result = make_printable(_wedge(), "solid", PARAMS, footprint=footprint)
+    mesh, grid = result.mesh, result.grid
+    seen = masked_grid(mesh.vertices, mesh.faces)
+    assert grid is not None and seen is not None
+    np.testing.assert_array_equal(grid.cells, seen.cells)
+    np.testing.assert_array_equal(grid.heights, seen.heights)  # NaN off the kept cells' nodes
+    np.testing.assert_array_equal(grid.layout.faces, mesh.faces)
+    assert grid.cell == pytest.approx(seen.cell, rel=1e-12)
+    rng = np.random.default_rng(0)
+    points = mesh.vertices[rng.integers(0, mesh.n_vertices, 500)] + rng.normal(scale=2.0, size=(500, 3))
+    given = point_mesh_distance(points, mesh.vertices, mesh.faces, masked=grid)
+    found = point_mesh_distance(points, mesh.vertices, mesh.faces)
+    np.testing.assert_allclose(given, found, rtol=1e-12, atol=1e-12)

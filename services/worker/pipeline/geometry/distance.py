@@ -57,7 +57,9 @@ _CHUNK = 8192
 _MAX_PAIRS = 1_000_000
 
 
-def point_mesh_distance(points: FloatArray, vertices: FloatArray, faces: IntArray) -> FloatArray:
+def point_mesh_distance(
+    points: FloatArray, vertices: FloatArray, faces: IntArray, *, masked: MaskedGrid | None = None
+) -> FloatArray:
     """Distance from each point to the nearest point of a triangle mesh.
 
     Parameters
@@ -65,6 +67,11 @@ def point_mesh_distance(points: FloatArray, vertices: FloatArray, faces: IntArra
     points : (p, 3) float64
     vertices : (n, 3) float64, same unit as ``points``
     faces : (m, 3) int64, m ≥ 1
+    masked : MaskedGrid, optional
+        The mesh's masked height grid when the caller built the mesh from one (its
+        :func:`~services.worker.pipeline.geometry.heightfield.masked_layout` faces and vertices
+        at its nodes, as :func:`~services.worker.pipeline.geometry.heightfield.masked_grid`
+        would recognise): the layout is then not recognised again.
 
     Returns
     -------
@@ -78,10 +85,11 @@ def point_mesh_distance(points: FloatArray, vertices: FloatArray, faces: IntArra
     if points.shape[0] == 0:
         return np.zeros(0)
     vertices, faces = np.asarray(vertices, dtype=np.float64), np.asarray(faces)
-    grid = heightfield_grid(vertices, faces)
-    if grid is not None:
-        return _height_grid_distance(points, grid)
-    masked = masked_grid(vertices, faces)
+    if masked is None:
+        grid = heightfield_grid(vertices, faces)
+        if grid is not None:
+            return _height_grid_distance(points, grid)
+        masked = masked_grid(vertices, faces)
     if masked is not None:
         return _masked_grid_distance(points, masked, vertices, faces)
     return _pieces_distance(points, vertices[faces])

@@ -7,6 +7,7 @@ from typing import Any
 import numpy as np
 
 from services.worker.pipeline.geometry.distance import point_mesh_distance
+from services.worker.pipeline.geometry.heightfield import MaskedGrid
 from services.worker.pipeline.geometry.mesh import terrain_inferred_fraction
 from services.worker.pipeline.geometry.verdict import check_printable
 from services.worker.pipeline.types import Mesh
@@ -52,7 +53,9 @@ def printability_metrics(printable: Mesh, report: dict[str, Any]) -> dict[str, A
     }
 
 
-def repair_deviation(measured_mm: np.ndarray, printable: Mesh) -> dict[str, float | int]:
+def repair_deviation(
+    measured_mm: np.ndarray, printable: Mesh, *, grid: MaskedGrid | None = None
+) -> dict[str, float | int]:
     """How far the printable solid moved the measured geometry (the study's blind spot).
 
     Voxel repair and solid building always yield a watertight result, which can hide that the
@@ -65,6 +68,9 @@ def repair_deviation(measured_mm: np.ndarray, printable: Mesh) -> dict[str, floa
         Observed completion-mesh vertices after the camera → print transform.
     printable : Mesh
         The printable solid, millimetres.
+    grid : MaskedGrid, optional
+        ``printable``'s masked height grid, when the printable stage built one (see
+        :func:`~services.worker.pipeline.geometry.distance.point_mesh_distance`).
 
     Returns
     -------
@@ -75,7 +81,7 @@ def repair_deviation(measured_mm: np.ndarray, printable: Mesh) -> dict[str, floa
     """
     if measured_mm.shape[0] == 0 or printable.n_faces == 0:
         return {"mean_mm": 0.0, "p95_mm": 0.0, "max_mm": 0.0, "within_0_5mm": 0.0, "n_measured": 0}
-    dist = point_mesh_distance(measured_mm, printable.vertices, printable.faces)
+    dist = point_mesh_distance(measured_mm, printable.vertices, printable.faces, masked=grid)
     return {
         "mean_mm": float(dist.mean()),
         "p95_mm": float(np.percentile(dist, 95)),

@@ -15,7 +15,7 @@ import numpy as np
 from scipy import ndimage, sparse
 
 from services.worker.pipeline.checks import check_shape
-from services.worker.pipeline.geometry.heightfield import MaskedLayout, masked_layout
+from services.worker.pipeline.geometry.heightfield import MaskedGrid, MaskedLayout, masked_layout
 from services.worker.pipeline.geometry.linsolve import solve_spd
 from services.worker.pipeline.geometry.transform import affine
 from services.worker.pipeline.geometry.verdict import check_printable
@@ -146,7 +146,10 @@ def grid_print(
         top_vertices=int(n_top),
         **info,
     )
-    return PrintableResult(mesh, report, transform)
+    top_mm = np.full(filled.size, np.nan)
+    top_mm[layout.top_nodes] = vertices[:n_top, 2]
+    solid = MaskedGrid(cells, top_mm.reshape(filled.shape), grid.cell * scale, layout)
+    return PrintableResult(mesh, report, transform, grid=solid)
 
 
 def masked_solid(top_mm: FloatArray, layout: MaskedLayout, cell_mm: float) -> FloatArray:

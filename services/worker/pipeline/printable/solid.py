@@ -147,7 +147,7 @@ def _footprint_route(
             grid = _ground_grid(ground, surface, new_lo, new_lo + span, params)
             plan = None  # a new grid: grid_print plans its footprint
     result = grid_print(grid, footprint, params, size, base, exaggeration, region=region, plan=plan)
-    return PrintableResult(result.mesh, result.report, result.transform @ surface.frame)
+    return PrintableResult(result.mesh, result.report, result.transform @ surface.frame, grid=result.grid)
 
 
 def _ground_grid(

@@ -14,6 +14,7 @@ from typing import Any
 
 import numpy as np
 
+from services.worker.pipeline.geometry.heightfield import MaskedGrid
 from services.worker.pipeline.types import FloatArray, Mesh
 from shared.errors import NotPrintableError
 from shared.schemas import PrintMode
@@ -34,11 +35,15 @@ class PrintableResult:
         :func:`check_printable` verdict plus route details (grid, pitch, filled fraction, timings).
     transform : (4, 4) float64
         Affine map from camera-frame metres to print millimetres (homogeneous, column vectors).
+    grid : MaskedGrid, optional
+        The masked height grid ``mesh`` was laid out from (print millimetres), when the route
+        built one: the repair deviation measures against it instead of recognising it again.
     """
 
     mesh: Mesh
     report: dict[str, Any] = field(default_factory=dict)
     transform: FloatArray = field(default_factory=lambda: np.eye(4))
+    grid: MaskedGrid | None = None
 
 
 def require_printable(result: PrintableResult, mode: PrintMode) -> PrintableResult:
