@@ -304,7 +304,7 @@ def match_pair(
             iters=iters, learned=learned, learned_params=learned_params,
         )  # fmt: skip
         return StereoMatch(disp, info, _sigma(left, right, disp, params, None, with_sigma))
-    disp, lr = _sgbm_refined(_to_uint8(left), _to_uint8(right), params, n_disp)
+    disp, lr = _sgbm_refined(_to_uint8(left), _to_uint8(right), params, n_disp, with_lr=with_sigma)
     return StereoMatch(disp, None, _sigma(left, right, disp, params, lr, with_sigma))
 
 
@@ -424,9 +424,12 @@ def _match_padded(matcher: Any, a: npt.NDArray[np.uint8], b: npt.NDArray[np.uint
 
 
 def _sgbm_refined(
-    l8: npt.NDArray[np.uint8], r8: npt.NDArray[np.uint8], params: StereoParams, n_disp: int
-) -> tuple[Float32Array, Float32Array]:
-    """Refined left-view disparity and |d_L − d_R| at each consistent left pixel (NaN elsewhere)."""
+    l8: npt.NDArray[np.uint8], r8: npt.NDArray[np.uint8], params: StereoParams, n_disp: int, *, with_lr: bool
+) -> tuple[Float32Array, Float32Array | None]:
+    """Refined left-view disparity and |d_L − d_R| at each consistent left pixel (NaN elsewhere).
+
+    The disagreement feeds only the uncertainty estimate: without ``with_lr`` it is None.
+    """
     matcher = _refined_matcher(params, n_disp)
     pad = n_disp if params.refined_pad_left else 0
     disp_left = _match_padded(matcher, l8, r8, pad)
@@ -434,7 +437,7 @@ def _sgbm_refined(
     mirrored = _match_padded(matcher, np.ascontiguousarray(r8[:, ::-1]), np.ascontiguousarray(l8[:, ::-1]), pad)
     disp_right = np.ascontiguousarray(mirrored[:, ::-1])
     consistent = left_right_consistency(disp_left, disp_right, params.refined_lr_tolerance)
-    lr = lr_disagreement(disp_left, disp_right)
+    lr = lr_disagreement(disp_left, disp_right) if with_lr else None
     disp_left[~consistent] = np.nan
     if params.refined_fill_max_gap > 0:
         disp_left = fill_small_gaps(disp_left, params.refined_fill_max_gap)
