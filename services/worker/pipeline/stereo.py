@@ -381,7 +381,8 @@ def _to_uint8(grey: Float32Array) -> npt.NDArray[np.uint8]:
 
 
 def _fixed_to_float(raw: npt.NDArray[Any]) -> Float32Array:
-    out: Float32Array = np.asarray(raw, dtype=np.float32) / np.float32(_FIXED_POINT)
+    out: Float32Array = raw.astype(np.float32)  # a C-ordered copy, also of a column slice
+    out /= np.float32(_FIXED_POINT)
     return out
 
 
@@ -419,8 +420,8 @@ def _match_padded(matcher: Any, a: npt.NDArray[np.uint8], b: npt.NDArray[np.uint
     if pad:
         a = np.asarray(cv2.copyMakeBorder(a, 0, 0, pad, 0, cv2.BORDER_REFLECT_101), dtype=np.uint8)
         b = np.asarray(cv2.copyMakeBorder(b, 0, 0, pad, 0, cv2.BORDER_REFLECT_101), dtype=np.uint8)
-    disp = _fixed_to_float(matcher.compute(a, b))[:, pad:]
-    return _invalid_to_nan(np.ascontiguousarray(disp))
+    # Only the unpadded columns are converted: the conversion writes them contiguously.
+    return _invalid_to_nan(_fixed_to_float(np.asarray(matcher.compute(a, b))[:, pad:]))
 
 
 def _sgbm_refined(
