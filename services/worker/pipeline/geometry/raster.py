@@ -19,6 +19,12 @@ __all__ = ["TopFaces", "expand_counts", "rasterize_coverage", "rasterize_top", "
 
 #: Candidate (triangle, cell) pairs handled per vectorised chunk: bounds memory to ~0.5 GB.
 _CHUNK = 4_000_000
+#: Bounding boxes of up to this many node rows and columns are enumerated by broadcasting, one
+#: box size at a time (a preview's triangles span 1-4 pixels; a printable grid's 0-2 nodes).
+_SMALL_BOX = 4
+#: Triangles a box size needs for its own broadcast pass (~15 array operations of fixed cost);
+#: rarer sizes join the large boxes' expansion.
+_MIN_CLASS = 64
 
 
 class TopFaces(NamedTuple):
@@ -139,8 +145,10 @@ def _covering_pairs(
     """Yield, in chunks, every (triangle, node) pair with the node inside the triangle's projection.
 
     Each chunk is ``(owner, node, l1, l2)``: triangle index, flat node index (row-major) and the
-    node's barycentric weights of the triangle's second and third corners.  Pairs come triangle
-    by triangle, each triangle's nodes row by row.
+    node's barycentric weights of the triangle's second and third corners.  The order depends on
+    the triangles only, never on the chunk size: first the triangles of each common small
+    bounding-box size (rows, columns), size by size, then the rest; within each group triangle
+    by triangle (increasing index), each triangle's nodes row by row.
     """
     ny, nx = shape
     # Node units, one coordinate at a time (contiguous gathers; the same operations as on
@@ -163,7 +171,7 @@ def _covering_pairs(
     # Most triangles of a fine mesh on a coarser grid cover no node: drop them before any
     # per-pair work.
     active = np.flatnonzero((cols > 0) & (rows > 0))
-    cols, rows, lo_x, lo_y = cols[active], rows[active], lo_x[active], lo_y[active]
+    cols, rows = cols[active], rows[active]
     # Per-triangle constants of the barycentric solve; a zero determinant gives NaN weights,
     # which every inside test rejects.
     ax, ay = x0[active], y0[active]
@@ -172,26 +180,93 @@ def _covering_pairs(
     with np.errstate(divide="ignore", invalid="ignore"):
         det = e1x * e2y - e1y * e2x
         inv = np.where(np.abs(det) > 1e-12, 1.0 / det, np.nan)
+    tri = _Triangles(active, lo_x[active], lo_y[active], ax, ay, e1x, e1y, e2x, e2y, inv)
+    size = np.where((rows <= _SMALL_BOX) & (cols <= _SMALL_BOX), (rows - 1) * _SMALL_BOX + cols - 1, -1)
+    by_size = np.bincount(size[size >= 0], minlength=_SMALL_BOX**2)
+    rest = np.ones(active.size, dtype=bool)
+    for key in np.flatnonzero(by_size >= _MIN_CLASS):
+        members = np.flatnonzero(size == key)
+        rest[members] = False
+        r, c = divmod(int(key), _SMALL_BOX)
+        step = max(1, _CHUNK // ((r + 1) * (c + 1)))
+        for first in range(0, members.size, step):
+            yield _box_pairs(tri, members[first : first + step], r + 1, c + 1, nx)
+    left = np.flatnonzero(rest)
+    yield from _expanded_pairs(tri, left, rows[left], cols[left], nx)
+
+
+class _Triangles(NamedTuple):
+    """Per-triangle terms of :func:`_covering_pairs` (node units), for the triangles covering a node's box."""
+
+    face: IntArray  # the triangle's index in ``faces``
+    lo_x: IntArray  # first column and row of the bounding box
+    lo_y: IntArray
+    ax: FloatArray  # first corner
+    ay: FloatArray
+    e1x: FloatArray  # edges to the second and third corners
+    e1y: FloatArray
+    e2x: FloatArray
+    e2y: FloatArray
+    inv: FloatArray  # 1 / determinant, NaN when degenerate
+
+
+def _barycentric(tri: _Triangles, t: IntArray | slice, px: FloatArray, py: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """l1, l2 of nodes at offsets ``px``, ``py`` from the first corners of triangles ``t`` (broadcast)."""
+    k = tri.inv[t]
+    l1 = (px * tri.e2y[t] - py * tri.e2x[t]) * k
+    l2 = (tri.e1x[t] * py - tri.e1y[t] * px) * k
+    return l1, l2
+
+
+def _inside(l1: FloatArray, l2: FloatArray) -> BoolArray:
+    inside: BoolArray = (l1 >= -1e-9) & (l2 >= -1e-9) & (l1 + l2 <= 1.0 + 1e-9)
+    return inside
+
+
+def _box_pairs(
+    tri: _Triangles, t: IntArray, rows: int, cols: int, nx: int
+) -> tuple[IntArray, IntArray, FloatArray, FloatArray]:
+    """Covering pairs of triangles ``t``, whose boxes all have ``rows`` × ``cols`` nodes, by broadcasting.
+
+    Worked as (rows, cols, n) arrays (triangles innermost: long contiguous loops) instead of
+    expanding each triangle's nodes with repeats; the same operations per pair, so the same bits.
+    """
+    lo_x, lo_y = tri.lo_x[t], tri.lo_y[t]
+    px = ((lo_x + np.arange(cols)[:, None]) - tri.ax[t])[None]  # (1, cols, n)
+    py = ((lo_y + np.arange(rows)[:, None]) - tri.ay[t])[:, None]  # (rows, 1, n)
+    l1, l2 = _barycentric(tri, t, px, py)
+    # Triangle by triangle, each one's nodes row by row: a transposed view, no copy.
+    which, i, j = np.nonzero(_inside(l1, l2).transpose(2, 0, 1))
+    flat = (i * cols + j) * t.size + which
+    owner = tri.face.take(t.take(which))
+    node = (lo_y.take(which) + i) * nx + lo_x.take(which) + j
+    return owner, node, l1.reshape(-1).take(flat), l2.reshape(-1).take(flat)
+
+
+def _expanded_pairs(
+    tri: _Triangles, t: IntArray, rows: IntArray, cols: IntArray, nx: int
+) -> Iterator[tuple[IntArray, IntArray, FloatArray, FloatArray]]:
+    """Covering pairs of triangles ``t`` of any box size, by expanding boxes into rows and rows into nodes."""
     for first, stop in _chunks(cols * rows):
         # Two expansions instead of one with a division: triangles into their rows, rows into
         # their nodes (the same pairs in the same order).
         tri_rows = rows[first:stop]
-        row_owner = np.repeat(np.arange(first, stop), tri_rows)
-        ii_row = lo_y[row_owner] + _ramp(tri_rows)
-        row_cols = cols[row_owner]
-        owner = np.repeat(row_owner, row_cols)
-        jj = np.repeat(lo_x[row_owner], row_cols) + _ramp(row_cols)
+        row_tri = np.repeat(t[first:stop], tri_rows)
+        row_cols = np.repeat(cols[first:stop], tri_rows)
+        ii_row = tri.lo_y[row_tri] + _ramp(tri_rows)
+        owner = np.repeat(row_tri, row_cols)
+        jj = np.repeat(tri.lo_x[row_tri], row_cols) + _ramp(row_cols)
         # Row terms once per (triangle, row), repeated along the row: the same products.
-        py_row = ii_row - ay[row_owner]
-        py_e2x = np.repeat(py_row * e2x[row_owner], row_cols)
-        e1x_py = np.repeat(e1x[row_owner] * py_row, row_cols)
-        px = jj - ax[owner]
-        k = inv[owner]
-        l1 = (px * e2y[owner] - py_e2x) * k
-        l2 = (e1x_py - e1y[owner] * px) * k
-        inside = np.flatnonzero((l1 >= -1e-9) & (l2 >= -1e-9) & (l1 + l2 <= 1.0 + 1e-9))
+        py_row = ii_row - tri.ay[row_tri]
+        py_e2x = np.repeat(py_row * tri.e2x[row_tri], row_cols)
+        e1x_py = np.repeat(tri.e1x[row_tri] * py_row, row_cols)
+        px = jj - tri.ax[owner]
+        k = tri.inv[owner]
+        l1 = (px * tri.e2y[owner] - py_e2x) * k
+        l2 = (e1x_py - tri.e1y[owner] * px) * k
+        inside = np.flatnonzero(_inside(l1, l2))
         ii = np.repeat(ii_row, row_cols).take(inside)
-        yield active.take(owner.take(inside)), ii * nx + jj.take(inside), l1.take(inside), l2.take(inside)
+        yield tri.face.take(owner.take(inside)), ii * nx + jj.take(inside), l1.take(inside), l2.take(inside)
 
 
 def _ramp(counts: IntArray) -> IntArray:
