@@ -67,11 +67,13 @@ def rasterize_top(
     """
     ny, nx = shape
     best, best_face, l1, l2 = _z_buffer(points, faces, origin, cell, shape)
-    best[best_face < 0] = np.nan
+    uncovered = best_face < 0
+    best[uncovered] = np.nan
     weights = np.empty((ny * nx, 3))
     weights[:, 1] = l1
     weights[:, 2] = l2
     weights[:, 0] = 1.0 - l1 - l2
+    weights[uncovered] = np.nan
     return best.reshape(ny, nx), best_face.reshape(ny, nx), weights.reshape(ny, nx, 3)
 
 
@@ -88,7 +90,7 @@ def top_faces(points: FloatArray, faces: IntArray, origin: FloatArray, cell: flo
 def _z_buffer(
     points: FloatArray, faces: IntArray, origin: FloatArray, cell: float, shape: tuple[int, int]
 ) -> tuple[FloatArray, IntArray, FloatArray, FloatArray]:
-    """Flat (ny · nx,) topmost height (−inf where none), face (−1), and barycentric l1, l2 (NaN)."""
+    """Flat (ny · nx,) topmost height (−inf where none), face (−1), and barycentric l1, l2 (unset where none)."""
     ny, nx = shape
     # Per face: the first corner's z and the rises to the other two (contiguous columns; the
     # same differences as taken per pair from (m, 3) rows, so the same heights).
@@ -97,7 +99,8 @@ def _z_buffer(
     dz1, dz2 = z[faces[:, 1]] - z0, z[faces[:, 2]] - z0
     best = np.full(ny * nx, -np.inf)
     best_face = np.full(ny * nx, -1, dtype=np.int64)
-    w1, w2 = np.full(ny * nx, np.nan), np.full(ny * nx, np.nan)
+    # Weights are read at covered nodes only: no fill (a preview's image is mostly empty).
+    w1, w2 = np.empty(ny * nx), np.empty(ny * nx)
     for owner, node, l1, l2 in _covering_pairs(points, faces, origin, cell, shape):
         h = z0.take(owner) + l1 * dz1.take(owner) + l2 * dz2.take(owner)
         _scatter_max(best, node, h)
