@@ -68,12 +68,13 @@ def rasterize_top(
     ny, nx = shape
     best, best_face, l1, l2 = _z_buffer(points, faces, origin, cell, shape)
     uncovered = best_face < 0
-    best[uncovered] = np.nan
+    # Before any arithmetic on them: the weights of uncovered nodes were never written.
+    for values in (best, l1, l2):
+        values[uncovered] = np.nan
     weights = np.empty((ny * nx, 3))
     weights[:, 1] = l1
     weights[:, 2] = l2
     weights[:, 0] = 1.0 - l1 - l2
-    weights[uncovered] = np.nan
     return best.reshape(ny, nx), best_face.reshape(ny, nx), weights.reshape(ny, nx, 3)
 
 
