@@ -123,8 +123,8 @@ def triangle_areas(tri: FloatArray) -> FloatArray:
 def face_areas(vertices: FloatArray, faces: IntArray) -> FloatArray:
     """Area of each face, without gathering the (m, 3, 3) corner array.
 
-    The same products and sums as :func:`triangle_areas` of ``vertices[faces]`` (the same bits),
-    worked on one contiguous row per coordinate: about twice as fast on a large mesh.
+    :func:`triangle_areas` of ``vertices[faces]``, bit for bit, from :func:`face_corners`'
+    coordinate rows (about twice as fast on a large mesh).
 
     Parameters
     ----------
@@ -137,12 +137,7 @@ def face_areas(vertices: FloatArray, faces: IntArray) -> FloatArray:
     -------
     areas : (m,) float64
     """
-    x, y, z = (np.ascontiguousarray(vertices[:, k]) for k in range(3))
-    a, b, c = faces[:, 0], faces[:, 1], faces[:, 2]
-    ux, uy, uz = x[b] - x[a], y[b] - y[a], z[b] - z[a]
-    vx, vy, vz = x[c] - x[a], y[c] - y[a], z[c] - z[a]
-    nx, ny, nz = uy * vz - uz * vy, uz * vx - ux * vz, ux * vy - uy * vx
-    areas: FloatArray = 0.5 * np.sqrt(nx * nx + ny * ny + nz * nz)
+    areas: FloatArray = 0.5 * np.linalg.norm(corner_normals(*face_corners(vertices, faces)), axis=1)
     return areas
 
 
