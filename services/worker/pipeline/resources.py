@@ -77,7 +77,7 @@ class _Sampler:
             self._thread.start()
 
     def close_window(self) -> int:
-        """The window's peak RSS in bytes."""
+        """Return the window's peak RSS in bytes."""
         rss = self.proc.memory_info().rss
         with self._lock:
             return max(self._peak, rss)
