@@ -20,6 +20,7 @@ from shared.errors import InputShapeError
 
 BoolArray = npt.NDArray[np.bool_]
 Float32Array = npt.NDArray[np.float32]
+IntArray32 = npt.NDArray[np.int32]
 
 __all__ = [
     "fill_small_gaps",
@@ -88,11 +89,33 @@ def row_neighbours(valid: BoolArray) -> tuple[npt.NDArray[np.int64], npt.NDArray
     left_idx, right_idx : (H, W) int64
         Column indices on the same row; −1 (left) or W (right) where there is none.
     """
-    height, width = valid.shape
-    cols = np.broadcast_to(np.arange(width, dtype=np.int64), (height, width))
-    left_idx = np.maximum.accumulate(np.where(valid, cols, -1), axis=1)
-    right_idx = np.minimum.accumulate(np.where(valid, cols, width)[:, ::-1], axis=1)[:, ::-1]
+    left_idx, right_idx = _row_bounds(valid, -1, valid.shape[1])
+    return left_idx.astype(np.int64), right_idx.astype(np.int64)
+
+
+def _row_bounds(valid: BoolArray, none_left: int, none_right: int) -> tuple[IntArray32, IntArray32]:
+    """Nearest valid column at or left of / at or right of each pixel; the given values where none."""
+    # int32: half the memory traffic of int64 in the two running extrema (columns fit easily).
+    width = valid.shape[1]
+    cols = np.arange(width, dtype=np.int32)
+    left_idx = np.maximum.accumulate(np.where(valid, cols, np.int32(none_left)), axis=1)
+    right_idx = np.minimum.accumulate(np.where(valid, cols, np.int32(none_right))[:, ::-1], axis=1)[:, ::-1]
     return left_idx, right_idx
+
+
+def _row_offsets(shape: tuple[int, int]) -> npt.NDArray[np.intp]:
+    return np.arange(0, shape[0] * shape[1], shape[1], dtype=np.intp)[:, None]
+
+
+def _nearest_flat(valid: BoolArray) -> tuple[npt.NDArray[np.intp], BoolArray]:
+    """Flat index of each pixel's nearest valid pixel on its row (left on a tie), and which rows have one."""
+    width = valid.shape[1]
+    # Sentinels far enough out that a missing side is never the nearer one (each real distance < W).
+    left_idx, right_idx = _row_bounds(valid, -2 * width, 3 * width)
+    cols = np.arange(width, dtype=np.int32)
+    pick = np.where(cols - left_idx <= right_idx - cols, left_idx, right_idx)
+    np.clip(pick, 0, width - 1, out=pick)
+    return pick + _row_offsets(valid.shape), valid.any(axis=1)
 
 
 def nearest_along_row(values: npt.NDArray[np.floating], valid: BoolArray) -> npt.NDArray[np.float64]:
@@ -109,16 +132,9 @@ def nearest_along_row(values: npt.NDArray[np.floating], valid: BoolArray) -> npt
         ``values`` where valid; elsewhere the value of the nearest valid pixel in the row
         (the left one on a tie); NaN on rows with no valid pixel.
     """
-    height, width = values.shape
-    cols = np.arange(width)[None, :]
-    left_idx, right_idx = row_neighbours(valid)
-    dist_l = np.where(left_idx >= 0, cols - left_idx, np.iinfo(np.int64).max)
-    dist_r = np.where(right_idx < width, right_idx - cols, np.iinfo(np.int64).max)
-    pick = np.where(dist_l <= dist_r, left_idx, right_idx)
-    has = (left_idx >= 0) | (right_idx < width)
-    rows = np.arange(height)[:, None]
-    filled = values[rows, np.clip(pick, 0, width - 1)].astype(np.float64)
-    out: npt.NDArray[np.float64] = np.where(has, filled, np.nan)
+    flat, has = _nearest_flat(valid)
+    out: npt.NDArray[np.float64] = np.asarray(values).ravel().take(flat).astype(np.float64)
+    out[~has] = np.nan
     return out
 
 
@@ -144,10 +160,13 @@ def masked_median(disparity: Float32Array, size: int) -> Float32Array:
     valid = np.isfinite(disparity)
     if not valid.any():
         return disparity.copy()
-    filled = np.nan_to_num(nearest_along_row(disparity, valid), nan=0.0).astype(np.float32)
+    # nearest_along_row's values in float32 (they are float32 disparities), 0 on empty rows.
+    flat, has = _nearest_flat(valid)
+    filled = np.ascontiguousarray(disparity, dtype=np.float32).ravel().take(flat)
+    filled[~has] = 0.0
     smoothed = np.asarray(cv2.medianBlur(filled, size), dtype=np.float32)
-    out: Float32Array = np.where(valid, smoothed, np.float32(np.nan)).astype(np.float32)
-    return out
+    smoothed[~valid] = np.nan
+    return smoothed
 
 
 def left_right_consistency(disp_left: Float32Array, disp_right: Float32Array, tolerance: float) -> BoolArray:
@@ -209,14 +228,16 @@ def fill_small_gaps(disparity: Float32Array, max_gap: int) -> Float32Array:
         which belong to the background surface.
     """
     check_shape(disparity, ("H", "W"), "disparity")
-    height, width = disparity.shape
+    width = disparity.shape[1]
     valid = np.isfinite(disparity)
-    left_idx, right_idx = row_neighbours(valid)
-    bounded = (left_idx >= 0) & (right_idx < width)
-    rows = np.arange(height)[:, None]
-    left_val = disparity[rows, np.clip(left_idx, 0, width - 1)]
-    right_val = disparity[rows, np.clip(right_idx, 0, width - 1)]
-    fill = ~valid & bounded & (right_idx - left_idx - 1 <= max_gap)
+    left_idx, right_idx = _row_bounds(valid, -1, width)
+    # Bounded on both sides (so not touching a border) and at most max_gap long.
+    fill = np.flatnonzero(~valid & (left_idx >= 0) & (right_idx < width) & (right_idx - left_idx <= max_gap + 1))
     out = disparity.copy()
-    out[fill] = np.minimum(left_val, right_val)[fill]
+    if fill.size:
+        row_start = fill - fill % width
+        flat = disparity.ravel()
+        out.ravel()[fill] = np.minimum(
+            flat.take(row_start + left_idx.ravel().take(fill)), flat.take(row_start + right_idx.ravel().take(fill))
+        )
     return out
