@@ -8,9 +8,13 @@ taking the parsed namespace and returning an exit status.
 from __future__ import annotations
 
 import argparse
+import atexit
 import importlib
+import os
 import sys
+import threading
 from collections.abc import Sequence
+from typing import NoReturn
 
 from services.worker.cli import imports_without_gc
 from shared.errors import PipelineError
@@ -51,5 +55,26 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 130
 
 
+def run() -> NoReturn:
+    """Run :func:`main` as the console script, then exit without tearing the interpreter down.
+
+    By the time a command returns, its files are written and closed.  What a normal exit would
+    still do, beyond the exit handlers run here, is free the objects of every loaded module one
+    by one (~900 modules with numpy, scipy, OpenCV and pydantic: ~0.04 s of a 1.5 s run), work the
+    OS does at once when the process ends.  Tests call :func:`main`, which returns.  A command
+    that left a non-daemon thread running exits normally, so that thread is waited for.
+    """
+    status = main()
+    if any(t is not threading.main_thread() and not t.daemon for t in threading.enumerate()):
+        raise SystemExit(status)
+    atexit._run_exitfuncs()  # logging's flush, weakref finalizers (temporary directories)
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except (OSError, ValueError):  # a closed stream or a reader gone: a normal exit ignores it too
+            pass
+    os._exit(status)
+
+
 if __name__ == "__main__":
-    raise SystemExit(main())
+    run()
