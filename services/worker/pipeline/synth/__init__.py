@@ -31,8 +31,8 @@ from services.worker.pipeline.synth.render import (
     render_stereo,
     to_sensor,
 )
+from services.worker.pipeline.synth.scatter import CRATER_COLUMNS
 from services.worker.pipeline.synth.terrain import (
-    CRATER_COLUMNS,
     FEATURES,
     N_TILES,
     TILE_SIZE,

@@ -21,18 +21,9 @@ import numpy.typing as npt
 
 from services.worker.pipeline.camera import CameraModel
 from services.worker.pipeline.params import SynthParams
+from services.worker.pipeline.synth import scatter
 from services.worker.pipeline.synth.render import RadianceFn, _interpolate, _Tracer, rotate
-from services.worker.pipeline.synth.terrain import (
-    CRATER_COLUMNS,
-    ROCK_COLUMNS,
-    ROCK_FACETS,
-    Region,
-    Terrain,
-    _sample_facets,
-    crater_ejecta,
-    ground_height,
-    sample_terrain,
-)
+from services.worker.pipeline.synth.terrain import Region, Terrain, ground_height, sample_terrain
 
 FloatArray = npt.NDArray[np.float64]
 IntArray = npt.NDArray[np.int64]
@@ -110,7 +101,7 @@ def sample_disc_terrain(
     # A small fan stands in for the base draw; its craters and rocks are replaced below.
     fan = Region(-0.5, 0.5, 1.0, 4.0, 1.0, 3.0, 0.0, 0.05)
     base = sample_terrain(rng, fan, tuple(f for f in features if f != "rocks"), params)
-    craters = _disc_craters(rng, disc, params) if "craters" in features else np.zeros((0, len(CRATER_COLUMNS)))
+    craters = _disc_craters(rng, disc, params) if "craters" in features else np.zeros((0, len(scatter.CRATER_COLUMNS)))
     terrain = replace(base, craters=craters)
     if "rocks" in features:
         rocks, facets = _disc_rocks(rng, disc, terrain, params)
@@ -130,59 +121,39 @@ def _disc_craters(rng: np.random.Generator, disc: Disc, params: SynthParams) -> 
     lo, hi = params.small_craters
     n_small = int(rng.integers(4 * lo, 4 * hi + 1))
     n_big = 2
-    radius = np.concatenate([rng.uniform(1.2, 3.0, n_big), rng.uniform(0.15, 0.6, n_small)])
+    radius = scatter.crater_radii(rng, n_big, n_small)
     r = np.concatenate([rng.uniform(5.0, 9.0, n_big), rng.uniform(2.5, 14.0, n_small)])
     # Near rims stay ≥ 1 m from the mast (the rover stands there).
     r = np.maximum(r, radius + 1.0 + disc.r_min)
     e, n = _polar(rng, disc, r)
-    depth_ratio = np.concatenate([rng.uniform(0.05, 0.1, n_big), rng.uniform(0.08, 0.16, n_small)])
-    rim = rng.uniform(0.015, 0.035, n_big + n_small) * 2.0 * radius
-    keep = radius >= 4.0 * disc.spacing(e, n)
-    return np.stack([e, n, radius, depth_ratio * 2.0 * radius, rim], axis=1)[keep]
+    return scatter.crater_table(rng, e, n, radius, n_big, disc.spacing(e, n))
 
 
 def _disc_rocks(
     rng: np.random.Generator, disc: Disc, terrain: Terrain, params: SynthParams
 ) -> tuple[FloatArray, FloatArray]:
     """Scatter a power-law rock field over the disc, near-field boulders and ejecta blocks around craters."""
-    d_min, d_max = params.rock_diameter_m
-    q = params.rock_size_exponent
     r0, r1 = disc.r_min, disc.r_max
     # Rocks smaller than three cells could not be meshed; the cell grows with r, so the smallest
     # drawable diameter does too: draw only what the grid can show (the same law, thinned).
     n = int(rng.poisson(params.rock_density_m2 * np.pi * (r1**2 - r0**2)))
     r = np.sqrt(r0**2 + rng.uniform(0, 1, n) * (r1**2 - r0**2))
     e, nn = _polar(rng, disc, r)
-    u = rng.uniform(0, 1, n)
-    diam = d_min * (1.0 - u * (1.0 - (d_min / d_max) ** q)) ** (-1.0 / q)
+    diam = scatter.rock_diameters(rng, n, params)
 
     nb = 4 * params.boulders
     rb = rng.uniform(2.5, 7.0, nb)
     eb, nb_ = _polar(rng, disc, rb)
     db = rng.uniform(0.3, 0.6, nb)
 
-    ee, ne, de = crater_ejecta(rng, terrain.craters)
+    ee, ne, de = scatter.crater_ejecta(rng, terrain.craters)
 
     x, y = np.concatenate([e, eb, ee]), np.concatenate([nn, nb_, ne])
     diam = np.concatenate([diam, db, de])
-    k = x.size
-    a = diam / 2.0
-    b = a * rng.uniform(0.55, 1.0, k)
-    angle = rng.uniform(0, np.pi, k)
-    height = a * rng.uniform(0.5, 0.9, k)
-    tone = rng.uniform(0.7, 1.25, k)
-    harm = rng.uniform(-0.09, 0.09, (k, 3)) / np.array([1.0, 1.5, 2.0])
-    phase = rng.uniform(0, 2 * np.pi, (k, 3))
-    facets = _sample_facets(rng, k)
     spacing = disc.spacing(x, y)
     rr = np.hypot(x - disc.centre[0], y - disc.centre[1])
-    keep = (diam >= 3.0 * spacing) & (rr > disc.r_min + a) & (rr < disc.r_max)
-    base = ground_height(terrain, x, y, 2.0 * spacing) - 0.2 * height
-    cols = [x, y, a, b, angle, height, base, tone, harm[:, 0], harm[:, 1], harm[:, 2]]
-    cols += [phase[:, 0], phase[:, 1], phase[:, 2]]
-    rocks = np.stack(cols, axis=1)[keep]
-    assert rocks.shape[1] == len(ROCK_COLUMNS) and facets.shape[1] == ROCK_FACETS
-    return rocks, facets[keep]
+    inside = (rr > disc.r_min + diam / 2.0) & (rr < disc.r_max)
+    return scatter.rock_table(rng, x, y, diam, spacing, inside, ground_height(terrain, x, y, 2.0 * spacing))
 
 
 def _to_enu(vectors: FloatArray) -> FloatArray:

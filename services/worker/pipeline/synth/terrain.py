@@ -19,6 +19,7 @@ import numpy as np
 import numpy.typing as npt
 
 from services.worker.pipeline.params import SynthParams
+from services.worker.pipeline.synth import scatter
 from services.worker.pipeline.synth.noise import NoiseLayers, layered_noise, make_layers, noise_tiles, octaves
 
 FloatArray = npt.NDArray[np.float64]
@@ -31,12 +32,6 @@ TILE_SIZE = 256
 N_TILES = 4
 #: Mean of |cos φ|³, the raw ripple profile, so ripples add no net height.
 _RIPPLE_MEAN = 4.0 / (3.0 * np.pi)
-#: Rock columns: centre x, y; semi-axes a ≥ b; orientation; dome height; base z; albedo tone;
-#: outline harmonics 2–4 (amplitude, phase).
-ROCK_COLUMNS = ("x", "y", "a", "b", "angle", "height", "base", "tone", "c2", "c3", "c4", "p2", "p3", "p4")
-CRATER_COLUMNS = ("x", "y", "radius", "depth", "rim")
-#: Planar facets per rock: six around the sides and one across the top give angular clasts.
-ROCK_FACETS = 7
 
 
 @dataclass(frozen=True)
@@ -88,13 +83,13 @@ class Terrain:
     slope : (2,) float64
         Overall gradient (dz/dx, dz/dy).
     craters : (n, 5) float64
-        Columns :data:`CRATER_COLUMNS`, metres.
+        Columns :data:`~.scatter.CRATER_COLUMNS`, metres.
     ripple : (3,) float64 or (0,)
         Wavelength (m), half-height (m), crest-normal azimuth (rad); empty without ripples.
     ripple_warp, ripple_patch : NoiseLayers
         Crest sinuosity (cycles) and the patchiness of the ripple field.
     rocks : (k, 14) float64
-        Columns :data:`ROCK_COLUMNS`.
+        Columns :data:`~.scatter.ROCK_COLUMNS`.
     rock_facets : (k, f, 4) float64
         Facets cutting each rock: unit normal (x, y, z) and cut depth, in the rock's unit-sphere
         coordinates (see :func:`rock_tops`).
@@ -152,12 +147,12 @@ def sample_terrain(
         tiles=tiles,
         relief=relief,
         slope=slope if "slope" in features else np.zeros(2),
-        craters=craters if "craters" in features else np.zeros((0, len(CRATER_COLUMNS))),
+        craters=craters if "craters" in features else np.zeros((0, len(scatter.CRATER_COLUMNS))),
         ripple=ripple if "ripples" in features else np.zeros(0),
         ripple_warp=ripple_warp,
         ripple_patch=ripple_patch,
-        rocks=np.zeros((0, len(ROCK_COLUMNS))),
-        rock_facets=np.zeros((0, ROCK_FACETS, 4)),
+        rocks=np.zeros((0, len(scatter.ROCK_COLUMNS))),
+        rock_facets=np.zeros((0, scatter.ROCK_FACETS, 4)),
     )
     rocks, facets = _sample_rocks(rng, region, terrain, params)
     return replace(terrain, rocks=rocks, rock_facets=facets) if "rocks" in features else terrain
@@ -166,7 +161,7 @@ def sample_terrain(
 def _sample_craters(rng: np.random.Generator, region: Region, params: SynthParams) -> FloatArray:
     """One degraded crater in the mid field and a few fresher small ones nearer the rig."""
     n_small = int(rng.integers(params.small_craters[0], params.small_craters[1] + 1))
-    radius = np.concatenate([[rng.uniform(1.2, 3.0)], rng.uniform(0.15, 0.6, n_small)])
+    radius = scatter.crater_radii(rng, 1, n_small)
     y = np.concatenate(
         [[rng.uniform(0.45, 0.8) * region.y_far], rng.uniform(1.6 * region.y_near, 0.7 * region.y_far, n_small)]
     )
@@ -174,19 +169,13 @@ def _sample_craters(rng: np.random.Generator, region: Region, params: SynthParam
     y = np.maximum(y, 1.5 * radius + 0.5)
     spread = np.concatenate([[0.5], np.full(n_small, 0.8)])
     x = rng.uniform(region.a_min, region.a_max, n_small + 1) * spread * (y + region.y_offset)
-    # Depth/diameter 0.05–0.1 for the degraded large crater, 0.08–0.16 for fresh small ones.
-    depth_ratio = np.concatenate([[rng.uniform(0.05, 0.1)], rng.uniform(0.08, 0.16, n_small)])
-    rim = rng.uniform(0.015, 0.035, n_small + 1) * 2.0 * radius
-    keep = radius >= 4.0 * region.spacing(y)
-    return np.stack([x, y, radius, depth_ratio * 2.0 * radius, rim], axis=1)[keep]
+    return scatter.crater_table(rng, x, y, radius, 1, region.spacing(y))
 
 
 def _sample_rocks(
     rng: np.random.Generator, region: Region, terrain: Terrain, params: SynthParams
 ) -> tuple[FloatArray, FloatArray]:
     """Scatter rocks: a power-law field, near-field boulders and ejecta blocks around craters."""
-    d_min, d_max = params.rock_diameter_m
-    q = params.rock_size_exponent
     w0, w1 = 0.9 * region.y_near + region.y_offset, 1.05 * region.y_far + region.y_offset
     area = (region.a_max - region.a_min) * (w1**2 - w0**2) / 2.0
     n = int(rng.poisson(params.rock_density_m2 * area))
@@ -194,9 +183,7 @@ def _sample_rocks(
     w = np.sqrt(w0**2 + rng.uniform(0, 1, n) * (w1**2 - w0**2))
     x = rng.uniform(region.a_min, region.a_max, n) * w
     y = w - region.y_offset
-    # Truncated Pareto: N(>D) ∝ D^-q on [d_min, d_max].
-    u = rng.uniform(0, 1, n)
-    diam = d_min * (1.0 - u * (1.0 - (d_min / d_max) ** q)) ** (-1.0 / q)
+    diam = scatter.rock_diameters(rng, n, params)
 
     nb = params.boulders
     yb_lo = max(1.8, 2.0 * region.y_near)
@@ -204,65 +191,12 @@ def _sample_rocks(
     xb = rng.uniform(0.5 * region.a_min, 0.5 * region.a_max, nb) * (yb + region.y_offset)
     db = rng.uniform(0.3, 0.6, nb)
 
-    xe, ye, de = crater_ejecta(rng, terrain.craters)
+    xe, ye, de = scatter.crater_ejecta(rng, terrain.craters)
 
     x, y, diam = np.concatenate([x, xb, xe]), np.concatenate([y, yb, ye]), np.concatenate([diam, db, de])
-    k = x.size
-    a = diam / 2.0
-    b = a * rng.uniform(0.55, 1.0, k)
-    angle = rng.uniform(0, np.pi, k)
-    height = a * rng.uniform(0.5, 0.9, k)
-    tone = rng.uniform(0.7, 1.25, k)
-    harm = rng.uniform(-0.09, 0.09, (k, 3)) / np.array([1.0, 1.5, 2.0])
-    phase = rng.uniform(0, 2 * np.pi, (k, 3))
-    facets = _sample_facets(rng, k)
-    # A rock spans at least three grid cells, or the mesh could not show its shape.
-    keep = (diam >= 3.0 * region.spacing(y)) & (y > region.y_min) & (y < region.y_max)
-    foot = 2.0 * region.spacing(y)
-    # Rocks sit a fifth of their height deep in the ground under their centre.
-    base = ground_height(terrain, x, y, foot) - 0.2 * height
-    cols = [x, y, a, b, angle, height, base, tone, harm[:, 0], harm[:, 1], harm[:, 2]]
-    cols += [phase[:, 0], phase[:, 1], phase[:, 2]]
-    return np.stack(cols, axis=1)[keep], facets[keep]
-
-
-def crater_ejecta(rng: np.random.Generator, craters: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
-    """Scatter ejecta blocks in a ring of 1-2 radii around every crater wider than 1 m.
-
-    Parameters
-    ----------
-    rng : numpy Generator
-        Drawn from in a fixed order, so a scene stays the same for its seed.
-    craters : (K, >= 3) float64
-        Crater centres x, y and radius, metres.
-
-    Returns
-    -------
-    x, y, diameter : (M,) float64
-        Block centres and diameters, metres (about six blocks per metre of crater radius).
-    """
-    big = craters[craters[:, 2] > 1.0]
-    per = np.floor(6.0 * big[:, 2]).astype(np.int64)
-    owner = np.repeat(np.arange(big.shape[0]), per)
-    ring = rng.uniform(1.0, 2.0, owner.size) * big[owner, 2]
-    theta = rng.uniform(0, 2 * np.pi, owner.size)
-    return (
-        big[owner, 0] + ring * np.cos(theta),
-        big[owner, 1] + ring * np.sin(theta),
-        rng.uniform(0.06, 0.3, owner.size),
-    )
-
-
-def _sample_facets(rng: np.random.Generator, k: int) -> FloatArray:
-    """Cutting planes for ``k`` rocks: (k, ROCK_FACETS, 4) normals and cut depths."""
-    n_side = ROCK_FACETS - 1
-    az = (np.arange(n_side) + rng.uniform(-0.35, 0.35, (k, n_side))) * (2 * np.pi / n_side)
-    az = az + rng.uniform(0, 2 * np.pi, (k, 1))
-    elev = np.concatenate([rng.uniform(0.35, 0.95, (k, n_side)), rng.uniform(1.2, 1.57, (k, 1))], axis=1)
-    az = np.concatenate([az, rng.uniform(0, 2 * np.pi, (k, 1))], axis=1)
-    cut = np.concatenate([rng.uniform(0.02, 0.15, (k, n_side)), rng.uniform(0.05, 0.35, (k, 1))], axis=1)
-    normal = np.stack([np.cos(elev) * np.cos(az), np.cos(elev) * np.sin(az), np.sin(elev)], axis=-1)
-    return np.concatenate([normal, cut[..., None]], axis=-1)
+    spacing = region.spacing(y)
+    ground = ground_height(terrain, x, y, 2.0 * spacing)
+    return scatter.rock_table(rng, x, y, diam, spacing, (y > region.y_min) & (y < region.y_max), ground)
 
 
 def ground_height(terrain: Terrain, x: FloatArray, y: FloatArray, footprint: FloatArray) -> FloatArray:
