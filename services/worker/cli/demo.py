@@ -6,9 +6,8 @@ import argparse
 from pathlib import Path
 
 from services.worker.cli import imports_without_gc
-from services.worker.cli.common import output_dir, print_summary, stderr_progress
-from services.worker.cli.options import add_job_options, learned_from_args, options_from_args
-from shared.config import get_settings
+from services.worker.cli.common import print_summary
+from services.worker.cli.options import add_job_options, job_context
 
 
 def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
@@ -27,16 +26,14 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
 
 def _run(args: argparse.Namespace) -> int:
     with imports_without_gc(freeze=True):
-        from services.worker import prepare
+        # job_context uses prepare; loaded here so the freeze covers it too.
+        from services.worker import prepare  # noqa: F401
         from services.worker.pipeline import run, synth
 
-    settings = get_settings()
-    options = options_from_args(args)
-    out = output_dir(args.out)
-    progress = stderr_progress()
-    progress("synthesising scene", 0.0)
+    _, ctx = job_context(args)
+    ctx.progress("synthesising scene", 0.0)
     scene = synth.make_scene(args.seed)
-    synth.write_scene(scene, out / "scene")
+    synth.write_scene(scene, ctx.out_dir / "scene")
     job = run.RunInput(
         left=scene.left,
         right=scene.right,
@@ -45,6 +42,5 @@ def _run(args: argparse.Namespace) -> int:
         ground_truth=run.GroundTruth(scene.disparity_gt, scene.surface_vertices, scene.surface_faces),
         scene={"seed": args.seed, **scene.info},
     )
-    ctx = prepare.run_context(settings, options, out, progress=progress, learned=learned_from_args(args, settings))
-    print_summary(run.reconstruct(job, ctx), out)
+    print_summary(run.reconstruct(job, ctx), ctx.out_dir)
     return 0

@@ -7,9 +7,8 @@ import sys
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from services.worker.cli.common import output_dir, stderr_progress
-from services.worker.cli.options import add_job_options, learned_from_args, options_from_args
-from shared.config import Settings, get_settings
+from services.worker.cli.options import add_job_options, job_context
+from shared.config import Settings
 from shared.errors import InputError
 
 if TYPE_CHECKING:
@@ -85,24 +84,19 @@ def _run(args: argparse.Namespace) -> int:
 
     if not args.pair and not args.pair_dir:
         raise InputError("give at least one --pair LEFT RIGHT LEFT_MODEL RIGHT_MODEL or --pair-dir DIR")
-    settings = get_settings()
-    options = options_from_args(args)
-    out = output_dir(args.out)
+    settings, ctx = job_context(args)
     jobs = []
     for index, (left, right, left_model, right_model) in enumerate(args.pair):
         job = prepare.load_raw_pair(left, right, left_model, right_model, settings)
         jobs.append(replace(job, source={"pair_id": f"pair{index + 1}", **(job.source or {})}))
     jobs += [_pair_from_dir(d, settings) for d in args.pair_dir]
-    ctx = prepare.run_context(
-        settings, options, out, progress=stderr_progress(), learned=learned_from_args(args, settings)
-    )
     report = mosaic.reconstruct_mosaic(jobs, ctx)
     section = report.mosaic
     if section is not None:
         print(
             f"marsprint: fused {len(section.pairs)} pair(s) ({len(section.failures)} failed) into {section.frame}: "
             f"measured {section.measured_fraction_top}, overlap disagreement median "
-            f"{section.overlap_disagreement_median_m} m → {out}/",
+            f"{section.overlap_disagreement_median_m} m → {ctx.out_dir}/",
             file=sys.stderr,
         )
     return 0

@@ -2,7 +2,8 @@
 
 ``--print-size-mm`` sets ``print_size_mm``, ``--base-thickness-mm`` sets ``base_thickness_mm``
 and so on; defaults, their reasons and bounds are ``JobOptions``'s (its descriptions are the
-``--help`` text), and it validates the values.
+``--help`` text), and it validates the values.  :func:`job_context` turns the flags of a job
+command (``demo``, ``reconstruct``, ``mosaic``, ``print-dem``) into its run context.
 """
 
 from __future__ import annotations
@@ -12,12 +13,14 @@ from typing import TYPE_CHECKING
 
 from pydantic import ValidationError
 
-from shared.config import Settings
+from services.worker.cli.common import output_dir, stderr_progress
+from shared.config import Settings, get_settings
 from shared.errors import InputError, validation_problems
 from shared.schemas import CompletionMethod, Footprint, JobOptions, OutputFormat, PrintMode, StereoMethod
 
 if TYPE_CHECKING:
     from services.worker.pipeline.learned.runtime import LearnedConfig
+    from services.worker.pipeline.run import RunContext
 
 #: ``JobOptions`` fields taken as plain numbers, with their flag's type.
 _NUMBER_FIELDS = {
@@ -149,3 +152,19 @@ def options_from_args(args: argparse.Namespace) -> JobOptions:
     except ValidationError as exc:
         problems = "; ".join(validation_problems(exc.errors(), "options"))
         raise InputError(f"invalid job options: {problems}") from None
+
+
+def job_context(args: argparse.Namespace) -> tuple[Settings, RunContext]:
+    """Return the settings and the run context of a job command's parsed flags.
+
+    The job options are validated (InputError naming the bad flag) before ``args.out`` is
+    created; progress goes to stderr, and the learned matchers take ``--raft-weights`` where
+    the command has it.
+    """
+    from services.worker import prepare
+
+    settings = get_settings()
+    options = options_from_args(args)
+    out = output_dir(args.out)
+    learned = learned_from_args(args, settings)
+    return settings, prepare.run_context(settings, options, out, progress=stderr_progress(), learned=learned)

@@ -5,9 +5,8 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from services.worker.cli.common import output_dir, print_summary, stderr_progress
-from services.worker.cli.options import add_print_options, options_from_args
-from shared.config import get_settings
+from services.worker.cli.common import print_summary
+from services.worker.cli.options import add_print_options, job_context
 
 
 def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
@@ -29,13 +28,9 @@ def _run(args: argparse.Namespace) -> int:
     from services.worker import prepare
     from services.worker.pipeline import dem_job
 
-    settings = get_settings()
-    options = options_from_args(args)
-    out = output_dir(args.out)
-    progress = stderr_progress()
-    progress("reading DEM", 0.0)
+    settings, ctx = job_context(args)
+    ctx.progress("reading DEM", 0.0)
     dem = prepare.load_dem(args.dem, max_pixels=settings.max_image_pixels)
-    ctx = prepare.run_context(settings, options, out, progress=progress)
     report = dem_job.print_dem_job(dem, ctx, source={"dem_file": args.dem.name})
-    print_summary(report, out)
+    print_summary(report, ctx.out_dir)
     return 0

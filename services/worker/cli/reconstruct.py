@@ -6,9 +6,8 @@ import argparse
 from pathlib import Path
 
 from services.worker.cli import imports_without_gc
-from services.worker.cli.common import output_dir, print_summary, stderr_progress
-from services.worker.cli.options import add_job_options, learned_from_args, options_from_args
-from shared.config import get_settings
+from services.worker.cli.common import print_summary
+from services.worker.cli.options import add_job_options, job_context
 from shared.errors import InputError
 
 
@@ -36,10 +35,7 @@ def _run(args: argparse.Namespace) -> int:
         from services.worker import prepare
         from services.worker.pipeline import run
 
-    settings = get_settings()
-    options = options_from_args(args)
-    out = output_dir(args.out)
-    progress = stderr_progress()
+    settings, ctx = job_context(args)
     models = (args.left_model, args.right_model)
     if any(m is not None for m in models):
         if None in models:
@@ -49,7 +45,5 @@ def _run(args: argparse.Namespace) -> int:
         job = prepare.load_raw_pair(args.left, args.right, args.left_model, args.right_model, settings)
     else:
         job = prepare.load_pair(args.left, args.right, args.calibration, settings)
-    ctx = prepare.run_context(settings, options, out, progress=progress, learned=learned_from_args(args, settings))
-    report = run.reconstruct(job, ctx)
-    print_summary(report, out)
+    print_summary(run.reconstruct(job, ctx), ctx.out_dir)
     return 0
