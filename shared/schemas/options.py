@@ -87,6 +87,13 @@ class Footprint(StrEnum):
     region = "region"
 
 
+def _finite_number(v: float) -> float:
+    """Refuse NaN and infinities (the field validator of Region's bounds and Calibration's numbers)."""
+    if not math.isfinite(v):
+        raise ValueError("must be a finite number")
+    return v
+
+
 class Region(BaseModel):
     """A print region: east/north bounds in metres, in the job's frame.
 
@@ -104,12 +111,7 @@ class Region(BaseModel):
     n_min: float = Field(description="South (near) bound, metres.")
     n_max: float = Field(description="North (far) bound, metres.")
 
-    @field_validator("e_min", "e_max", "n_min", "n_max")
-    @classmethod
-    def _finite(cls, v: float) -> float:
-        if not math.isfinite(v):
-            raise ValueError("must be a finite number")
-        return v
+    _finite = field_validator("e_min", "e_max", "n_min", "n_max")(_finite_number)
 
     @model_validator(mode="after")
     def _ordered(self) -> Region:
@@ -154,12 +156,7 @@ class Calibration(BaseModel):
     ndisp: int | None = Field(default=None, gt=0, description="Disparity search range, pixels.")
     doffs: float = Field(default=0.0, description="Principal-point x offset, pixels.")
 
-    @field_validator("fx", "fy", "cx", "cy", "baseline_m", "doffs")
-    @classmethod
-    def _finite(cls, v: float) -> float:
-        if not math.isfinite(v):
-            raise ValueError("must be a finite number")
-        return v
+    _finite = field_validator("fx", "fy", "cx", "cy", "baseline_m", "doffs")(_finite_number)
 
     @model_validator(mode="after")
     def _principal_point_near_image(self) -> Calibration:
