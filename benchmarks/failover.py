@@ -44,14 +44,6 @@ from tests.e2e.failover import kill_main, log_lines, record, runner, stamp, wait
 from tests.e2e.helpers import submit, wait_final
 from tests.utils.redis_server import RedisProcess, free_port
 
-#: The shipped job limits (a queued job may wait); heartbeat and lease stay at their defaults.
-SHIPPED = {
-    "MARSPRINT_JOB_TIME_LIMIT_S": "1800",
-    "MARSPRINT_JOB_KILL_GRACE_S": "30",
-    "MARSPRINT_VISIBILITY_TIMEOUT_S": "3600",
-    "MARSPRINT_WORKER_HEARTBEAT_S": "5",
-    "MARSPRINT_JOB_LEASE_S": "15",
-}
 AMQP_URL = "amqp://guest:guest@127.0.0.1:5672//"
 
 
@@ -82,7 +74,7 @@ def run_leases(kills: int, pauses: int, *, deadline_s: float = 240.0) -> dict[st
         root = Path(tmp)
         server = RedisProcess(root / "redis", args=["--appendonly", "yes", "--appendfsync", "always"])
         server.start()
-        stack = Stack(root, server.url, free_port(), f"fo{uuid.uuid4().hex[:6]}", env=SHIPPED, redis=server)
+        stack = Stack(root, server.url, free_port(), f"fo{uuid.uuid4().hex[:6]}", env=common.SHIPPED_ENV, redis=server)
         seen: list[str] = []
         trials: list[dict[str, Any]] = []
         try:
@@ -92,7 +84,7 @@ def run_leases(kills: int, pauses: int, *, deadline_s: float = 240.0) -> dict[st
                 stack.start_worker(name)
                 seen.append(name)
             # A fresh worker's reaper waits one lease before acting; let both be ready.
-            time.sleep(float(SHIPPED["MARSPRINT_JOB_LEASE_S"]))
+            time.sleep(float(common.SHIPPED_ENV["MARSPRINT_JOB_LEASE_S"]))
             for i in range(kills + pauses):
                 fault = "kill" if i < kills else "pause"
                 job = submit(stack.base_url, width=640, height=480, seed=100 + i)
@@ -153,8 +145,8 @@ def run_leases(kills: int, pauses: int, *, deadline_s: float = 240.0) -> dict[st
         or not t["stopped_superseded"]
     )
     return {
-        "heartbeat_s": float(SHIPPED["MARSPRINT_WORKER_HEARTBEAT_S"]),
-        "lease_s": float(SHIPPED["MARSPRINT_JOB_LEASE_S"]),
+        "heartbeat_s": float(common.SHIPPED_ENV["MARSPRINT_WORKER_HEARTBEAT_S"]),
+        "lease_s": float(common.SHIPPED_ENV["MARSPRINT_JOB_LEASE_S"]),
         "kills": _summary([t["resume_s"] for t in trials if t["fault"] == "kill" and t["resume_s"] is not None]),
         "pauses": _summary([t["resume_s"] for t in trials if t["fault"] == "pause" and t["resume_s"] is not None]),
         "duplicates": duplicates,

@@ -28,19 +28,12 @@ from typing import Any
 import httpx
 import psutil
 
+from benchmarks.common.stack import SHIPPED_ENV
 from tests.e2e.conftest import Stack
 from tests.e2e.helpers import wait_final
 from tests.utils.navcam import navcam_pairs, pair_parts
 from tests.utils.redis_server import RedisProcess, free_port
 
-#: The shipped job knobs (tests/e2e shortens them); only the time limit is raised for slow hosts.
-SHIPPED = {
-    "MARSPRINT_JOB_TIME_LIMIT_S": "1800",
-    "MARSPRINT_JOB_KILL_GRACE_S": "30",
-    "MARSPRINT_VISIBILITY_TIMEOUT_S": "3600",
-    "MARSPRINT_WORKER_HEARTBEAT_S": "5",
-    "MARSPRINT_JOB_LEASE_S": "15",
-}
 OPTIONS = {"formats": "stl", "print_size_mm": "120"}
 
 
@@ -113,7 +106,7 @@ def measure(n_pairs: int, seed: int, root: Path, *, single: bool = False) -> dic
     many = pair_parts(pairs)
     server = RedisProcess(root / "redis")
     server.start()
-    stack = Stack(root, server.url, free_port(), f"sp{uuid.uuid4().hex[:6]}", env=SHIPPED, redis=server)
+    stack = Stack(root, server.url, free_port(), f"sp{uuid.uuid4().hex[:6]}", env=SHIPPED_ENV, redis=server)
     results: dict[str, Any] = {"pairs": n_pairs, "seed": seed}
     try:
         stack.start_api()

@@ -7,8 +7,9 @@ figures (``../shared/paper-notes.md``) live in :data:`STUDY` so that every scrip
 them beside its own numbers and the report puts them in the same tables.
 
 Modules: ``paths``, ``study`` (the study's figures), ``results`` (result files), ``tables``
-(formats and timing), ``pairs`` (stereo pairs) and ``matching`` (running a matcher).  The
-names are re-exported here, so the scripts write ``common.write_results`` and the like.
+(formats and timing), ``pairs`` (stereo pairs), ``matching`` (running a matcher) and ``stack``
+(the shipped job knobs of the service benchmarks).  The names are re-exported here, so the
+scripts write ``common.write_results`` and the like.
 """
 
 from benchmarks.common.matching import learned_status, match, parse_methods, study_options
@@ -28,6 +29,7 @@ from benchmarks.common.pairs import (
 )
 from benchmarks.common.paths import CACHE_DIR, RESULTS_DIR, ROOT, SHARED_DATA
 from benchmarks.common.results import load_results, machine_facts, write_results
+from benchmarks.common.stack import SHIPPED_ENV
 from benchmarks.common.study import DEPTH_RANGE, LEARNED_STEREO, STUDY, STUDY_STEREO
 from benchmarks.common.tables import downsample, format_cell, format_table, mean_rows, timed
 
@@ -39,6 +41,7 @@ __all__ = [
     "RESULTS_DIR",
     "ROOT",
     "SHARED_DATA",
+    "SHIPPED_ENV",
     "STUDY",
     "STUDY_STEREO",
     "WORK_WIDTH",
