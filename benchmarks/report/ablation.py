@@ -9,7 +9,7 @@ from typing import Any
 import numpy as np
 
 from benchmarks.common.study import STUDY
-from benchmarks.report.helpers import cells, load_note, md_table, method_colour, missing, pyplot, save_figure
+from benchmarks.report.helpers import cells, md_table, method_colour, missing, opening, pyplot, save_figure
 
 __all__ = ["ablation_section"]
 
@@ -84,11 +84,10 @@ def ablation_section(data: dict[str, Any] | None, e2e: dict[str, Any] | None, im
             ]
         out += _ablation_family(data)
         out += [f"![Ablation per case]({_plot_ablation(data, img_dir)})", ""]
-    out += ["### 4b. Synthetic Mars scenes end to end (stereo → completion → printable)", ""]
+    out += opening("### 4b. Synthetic Mars scenes end to end (stereo → completion → printable)", e2e, "endtoend")
     if e2e is None:
-        return out + missing("endtoend")
+        return out
     out += [
-        load_note(e2e),
         f"{e2e['scenes']} scenes from `synth.make_scene` (rig: {e2e['rig']}) through "
         "`run.reconstruct` exactly as a job runs (files, preview), scored against the known geometry: disparity "
         "against the true disparity, the completed surface against points sampled on the true surface — the "
@@ -112,13 +111,21 @@ def _ablation_family(data: dict[str, Any]) -> list[str]:
     out: list[str] = []
     repro = data.get("reproduction")
     if repro:
-        off = [f"{m} {k} {v['ours']:.4g} vs {v['study']:.4g}" for m, r in repro.items() for k, v in r.items()
-               if not v["within"]]
+        off = [
+            f"{m} {k} {v['ours']:.4g} vs {v['study']:.4g}"
+            for m, r in repro.items()
+            for k, v in r.items()
+            if not v["within"]
+        ]
         out += [
             "The study's own methods on these cases, within 10 % of its table on "
-            + ("Chamfer, coverage, novelty, CC and LCC" if all("lcc" in r for r in repro.values())
-               else "Chamfer, coverage, novelty and components")
-            + ": " + ("**yes**." if not off else "**no** — off: " + "; ".join(off) + "."),
+            + (
+                "Chamfer, coverage, novelty, CC and LCC"
+                if all("lcc" in r for r in repro.values())
+                else "Chamfer, coverage, novelty and components"
+            )
+            + ": "
+            + ("**yes**." if not off else "**no** — off: " + "; ".join(off) + "."),
         ]
         out += [""]
     family = data.get("family")

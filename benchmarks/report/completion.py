@@ -8,7 +8,7 @@ from typing import Any
 import numpy as np
 
 from benchmarks.common.study import STUDY
-from benchmarks.report.helpers import cells, cloud_source, load_note, md_table, missing, nan_grid, pyplot, save_figure
+from benchmarks.report.helpers import cells, cloud_source, md_table, nan_grid, opening, pyplot, save_figure
 
 __all__ = ["completion_section"]
 
@@ -26,13 +26,12 @@ COMPLETION_COLS = [
 
 
 def completion_section(data: dict[str, Any] | None, img_dir: Path) -> list[str]:
-    out = ["## 3. Completion on the real rover clouds", ""]
+    out = opening("## 3. Completion on the real rover clouds", data, "completion_real")
     if data is None:
-        return out + missing("completion_real")
+        return out
     study = STUDY["completion"]
     keys = study["keys"]
     out += [
-        load_note(data),
         f"Source: {data['source']}. Each mesh is scored against the visible cloud it was built "
         "from (the study's protocol: 5 000 samples, τ = 1 % of the diagonal), so coverage rewards reaching every "
         "measured point and novelty counts what a method adds beyond the measurements — which a hole-filling "

@@ -1,8 +1,8 @@
 """Markdown and plotting helpers shared by the report's sections.
 
-Owns the table writer (:func:`md_table`, :func:`cells`), the load line each section opens
-with (:func:`load_note`), the "not run" note (:func:`missing`), the method colours of every
-plot, and matplotlib's Agg set-up and figure saving.
+Owns the table writer (:func:`md_table`, :func:`cells`), a section's opening lines
+(:func:`opening`: its heading, then the load line of :func:`load_note` or the "not run" note of
+:func:`missing`), the method colours of every plot, and matplotlib's Agg set-up and figure saving.
 """
 
 from __future__ import annotations
@@ -24,6 +24,7 @@ __all__ = [
     "method_colour",
     "missing",
     "nan_grid",
+    "opening",
     "pyplot",
     "save_figure",
     "times_ratio",
@@ -73,6 +74,15 @@ def load_note(data: dict[str, Any] | None) -> str:
 def missing(name: str) -> list[str]:
     """Lines saying that a benchmark's results file is missing."""
     return [f"_Not run: `benchmarks/results/{name}.json` is missing (run `make bench`)._", ""]
+
+
+def opening(heading: str, data: dict[str, Any] | None, name: str) -> list[str]:
+    """Open a section: its heading, then the load line of ``data``.
+
+    When ``data`` is None (the benchmark has not run) the note that ``results/<name>.json`` is
+    missing stands in place of the load line, and the section ends there.
+    """
+    return [heading, "", *(missing(name) if data is None else [load_note(data)])]
 
 
 def method_colour(method: str) -> str:

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from typing import Any
 
-from benchmarks.report.helpers import load_note, md_table, missing, times_ratio
+from benchmarks.report.helpers import md_table, opening, times_ratio
 
 __all__ = ["job_speed_section"]
 
@@ -14,12 +14,11 @@ TARGETS_S = {"warm_job": 0.8, "whole_process": 1.5}
 
 def job_speed_section(data: dict[str, Any] | None) -> list[str]:
     """The default job's wall and CPU seconds, stages and peak memory: a baseline commit and this one."""
-    out = ["### 6b. The default job, before and after (`benchmarks/job_speed.py --baseline`)", ""]
+    out = opening("### 6b. The default job, before and after (`benchmarks/job_speed.py --baseline`)", data, "job_speed")
     if data is None:
-        return out + missing("job_speed")
+        return out
     base, cur = data["baseline"], data["current"]
     out += [
-        load_note(data),
         f"Both trees measured in the same run, each in fresh interpreters (baseline first): "
         f"baseline {base['commit']}, current {cur['commit']}. Warm job: the default 640×480 job on the "
         f"synthetic demo scene, {cur['warm_job']['repeats']} timed repeats after one warm-up in one process; "

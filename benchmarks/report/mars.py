@@ -12,11 +12,10 @@ from benchmarks.common.tables import format_cell
 from benchmarks.report.helpers import (
     METHOD_COLOURS,
     cells,
-    load_note,
     md_table,
     method_colour,
-    missing,
     nan_grid,
+    opening,
     pyplot,
     save_figure,
 )
@@ -37,12 +36,11 @@ MARS_COLS = [
 
 
 def mars_section(data: dict[str, Any] | None, rect: Any, img_dir: Path) -> list[str]:
-    out = ["## 2. Mars rover pairs: the study's proxy metrics, before and after rectification", ""]
+    out = opening("## 2. Mars rover pairs: the study's proxy metrics, before and after rectification", data, "mars")
     if data is None:
-        return out + missing("mars")
+        return out
     study = STUDY["mars"]
     out += [
-        load_note(data),
         f"Source: {data['source']}. *raw* is exactly the study's way: each frame resized to "
         "640×480, no camera model, its fixed calibration (fx = 452.67 px, B = 0.2432 m), its matchers at 96 "
         "disparities. *rectified* uses each pair's own CAHVORE models (the MSL pair: nominal Navcam models), "

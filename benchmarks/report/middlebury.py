@@ -9,7 +9,7 @@ from typing import Any
 import numpy as np
 
 from benchmarks.common.study import STUDY
-from benchmarks.report.helpers import cells, load_note, md_table, method_colour, missing, nan_grid, pyplot, save_figure
+from benchmarks.report.helpers import cells, md_table, method_colour, nan_grid, opening, pyplot, save_figure
 
 __all__ = ["middlebury_section"]
 
@@ -27,14 +27,13 @@ MB_COLS = [
 
 
 def middlebury_section(data: dict[str, Any] | None, img_dir: Path) -> list[str]:
-    out = ["## 1. Middlebury (real scenes with ground truth)", ""]
+    out = opening("## 1. Middlebury (real scenes with ground truth)", data, "middlebury")
     if data is None:
-        return out + missing("middlebury")
+        return out
     study = STUDY["middlebury"]
     means = {m["method"]: m for m in data["means"]}
     n_scenes = len({r["scene"] for r in data["rows"]})
     out += [
-        load_note(data),
         f"{n_scenes} scenes (`../shared/data/middlebury`, quarter/third size, full GT; every GT pixel counts). "
         "MAE/RMSE are over pixels where both GT and prediction are valid (the study's way); *MAE all-GT* "
         "is over every GT pixel, a missing prediction filled with the nearest prediction on its row (see "

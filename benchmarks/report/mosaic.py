@@ -7,7 +7,7 @@ from typing import Any
 
 import numpy as np
 
-from benchmarks.report.helpers import cells, load_note, md_table, missing, nan_grid, pyplot, save_figure
+from benchmarks.report.helpers import cells, md_table, nan_grid, opening, pyplot, save_figure
 
 __all__ = ["mosaic_section"]
 
@@ -31,15 +31,14 @@ def _verdict(value: float | None, target: float, *, at_most: bool) -> str:
 
 def mosaic_section(data: dict[str, Any] | None, img_dir: Path) -> list[str]:
     """Synthetic panoramas against their true DEM, whole-job timing, and the sol-395 pair of pairs."""
-    out = ["## 7. Terrain from many views (`benchmarks/mosaic.py`, `make bench-mosaic`)", ""]
+    out = opening("## 7. Terrain from many views (`benchmarks/mosaic.py`, `make bench-mosaic`)", data, "mosaic")
     if data is None:
-        return out + missing("mosaic")
+        return out
     t = data["targets"]
     summary = data["summary"]
     seeds = sorted({r["seed"] for r in data["rows"]})
     w, h = data["size_px"]
     out += [
-        load_note(data),
         f"Synthetic Perseverance Navcam panoramas ({w} × {h} raw frames through the sol-395 CAHVORE models, panned "
         f"by 30° about the mast axis; seeds {', '.join(map(str, seeds))}), each pair measured by `mosaic.pair_points`, "
         "the first N fused by `mosaic.fuse` and printed with `footprint=measured`; the printed top, mapped back to "

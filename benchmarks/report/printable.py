@@ -5,7 +5,7 @@ from __future__ import annotations
 from typing import Any
 
 from benchmarks.common.study import STUDY
-from benchmarks.report.helpers import cells, cloud_source, load_note, md_table, missing
+from benchmarks.report.helpers import cells, cloud_source, md_table, opening
 
 __all__ = ["printable_section"]
 
@@ -22,12 +22,11 @@ PRINT_COLS = [
 
 
 def printable_section(data: dict[str, Any] | None) -> list[str]:
-    out = ["## 5. Printable solids per completion method × print mode", ""]
+    out = opening("## 5. Printable solids per completion method × print mode", data, "printable")
     if data is None:
-        return out + missing("printable")
+        return out
     study = STUDY["printable"]
     out += [
-        load_note(data),
         f"Pairs: {', '.join(data['pairs'])}. `voxel` is the study's route (longest side / 220, "
         "fill, marching cubes, largest component); `solid` is ours (height grid, walls, flat base, oriented by the "
         "rover frame's up where the camera model gives it). *inferred* = inferred area fraction of the terrain top "

@@ -8,17 +8,16 @@ from typing import Any
 import numpy as np
 
 from benchmarks.common.tables import format_cell
-from benchmarks.report.helpers import load_note, md_table, missing, pyplot, save_figure, times_ratio
+from benchmarks.report.helpers import md_table, opening, pyplot, save_figure, times_ratio
 
 __all__ = ["speed_section"]
 
 
 def speed_section(data: dict[str, Any] | None, img_dir: Path) -> list[str]:
-    out = ["## 6. Speed and scale", ""]
+    out = opening("## 6. Speed and scale", data, "speed")
     if data is None:
-        return out + missing("speed")
+        return out
     study = data["study"]
-    out += [load_note(data)]
     stage_names: list[str] = []
     for job in data["jobs"]:
         for row in job["rows"]:
