@@ -9,15 +9,6 @@ from shared.jobs import JobRecord, JobStore, StoredArtifact, queue_for
 from shared.schemas import ErrorResponse, JobKind, JobOptions, JobStatus, TaskInputs
 
 
-@pytest.fixture
-def jobs(redis_url):
-    client = redis.Redis.from_url(redis_url, decode_responses=True)
-    store = JobStore(client, retention_s=3600, prefix=f"t{uuid.uuid4().hex[:8]}")
-    yield store
-    for key in client.scan_iter(match=f"{store.prefix}:*"):
-        client.delete(key)
-
-
 def new_record(**kw):
     base = {
         "id": str(uuid.uuid4()),

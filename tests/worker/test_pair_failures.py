@@ -10,8 +10,6 @@ import uuid
 from pathlib import Path
 
 import numpy as np
-import pytest
-import redis
 
 from services.worker import pair_tasks
 from services.worker.pipeline.geometry.dem import FramePoints
@@ -26,15 +24,6 @@ from tests.worker.sources.conftest import NasaServer
 
 # The local stand-in of NASA's raw-image APIs (fixtures of tests/worker/sources, found by name).
 nasa_server, _server_data = sources.nasa_server, sources._server_data
-
-
-@pytest.fixture
-def jobs(redis_url):
-    client = redis.Redis.from_url(redis_url, decode_responses=True)
-    store = JobStore(client, retention_s=600, prefix=f"f{uuid.uuid4().hex[:8]}")
-    yield store
-    for key in client.scan_iter(match=f"{store.prefix}:*"):
-        client.delete(key)
 
 
 def planned(jobs: JobStore, clocks: list[str], options: JobOptions | None = None) -> tuple[str, list[PairTaskPayload]]:

@@ -11,7 +11,6 @@ import time
 import uuid
 
 import pytest
-import redis
 from celery.exceptions import Ignore
 
 from services.worker import pair_tasks, reaper
@@ -21,15 +20,6 @@ from shared.jobs import JobRecord, JobStore
 from shared.pairs import PairStore, pair_store
 from shared.schemas import ErrorResponse, JobKind, JobOptions, JobStatus, PairTaskPayload, RoverPairsSource
 from shared.storage import LocalArtifactStore
-
-
-@pytest.fixture
-def jobs(redis_url):
-    client = redis.Redis.from_url(redis_url, decode_responses=True)
-    store = JobStore(client, retention_s=600, prefix=f"p{uuid.uuid4().hex[:8]}")
-    yield store
-    for key in client.scan_iter(match=f"{store.prefix}:*"):
-        client.delete(key)
 
 
 def planned_job(jobs: JobStore, n: int = 2) -> tuple[str, PairStore, list[PairTaskPayload]]:

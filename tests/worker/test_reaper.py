@@ -3,21 +3,9 @@
 import time
 import uuid
 
-import pytest
-import redis
-
 from services.worker import reaper
-from shared.jobs import JobRecord, JobStore
+from shared.jobs import JobRecord
 from shared.schemas import JobKind, JobOptions, JobStatus, TaskInputs, TaskPayload
-
-
-@pytest.fixture
-def jobs(redis_url):
-    client = redis.Redis.from_url(redis_url, decode_responses=True)
-    store = JobStore(client, retention_s=600, prefix=f"r{uuid.uuid4().hex[:8]}")
-    yield store
-    for key in client.scan_iter(match=f"{store.prefix}:*"):
-        client.delete(key)
 
 
 def new_job(jobs):

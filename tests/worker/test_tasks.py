@@ -11,20 +11,15 @@ from services.worker import celery_app, prepare, tasks
 from services.worker.pipeline import run
 from shared.config import Settings
 from shared.errors import CancelledError, NoTextureError, StorageError
-from shared.jobs import TASK_NAME, AttemptSuperseded, JobRecord, JobStore
+from shared.jobs import TASK_NAME, AttemptSuperseded, JobRecord
 from shared.schemas import JobKind, JobOptions, JobStatus, RoverSource, TaskInputs, TaskPayload
 from shared.storage import LocalArtifactStore
 
 
 @pytest.fixture
-def env(tmp_path, redis_url):
+def env(tmp_path, redis_url, jobs):
     settings = Settings(_env_file=None, redis_url=redis_url, artifact_dir=tmp_path / "a", work_dir=tmp_path)
-    client = redis.Redis.from_url(redis_url, decode_responses=True)
-    jobs = JobStore(client, retention_s=600, prefix=f"w{uuid.uuid4().hex[:8]}")
-    store = LocalArtifactStore(settings.artifact_dir)
-    yield settings, jobs, store
-    for key in client.scan_iter(match=f"{jobs.prefix}:*"):
-        client.delete(key)
+    return settings, jobs, LocalArtifactStore(settings.artifact_dir)
 
 
 def submit(jobs, store, *, kind=JobKind.upload, calibration=True):
