@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import socket
 from pathlib import Path
 
 import pytest
@@ -18,13 +17,8 @@ from shared.errors import (
     SourceTimeoutError,
     SourceUnreachableError,
 )
+from tests.utils.redis_server import free_port
 from tests.worker.sources.conftest import NasaServer
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 def test_exception_refuses_hosts_outside_the_list(nasa_server: NasaServer, tmp_path: Path) -> None:
