@@ -70,6 +70,14 @@ def running(stack, job_id):
     return wait_record(stack, job_id, lambda r: r.status is JobStatus.running and r.stage is not None)
 
 
+def big_job_on_two_workers(stack, seed):
+    """Two workers and a BIG job, once one of them runs it: (job, its runner, the other worker)."""
+    names = two_workers(stack)
+    job = submit(stack.base_url, seed=seed, **BIG)
+    victim = runner(stack, running(stack, job["id"]), names)
+    return job, victim, next(n for n in names if n != victim)
+
+
 def assert_only_the_winner_published(stack, final):
     # The winner records its artifacts after writing them: a later write came from the loser.
     finished = stamp(final["finished_at"])
@@ -79,10 +87,7 @@ def assert_only_the_winner_published(stack, final):
 
 def test_worker_main_process_sigkilled_mid_job_resumes_on_another_worker(workerless):
     stack = workerless
-    names = two_workers(stack)
-    job = submit(stack.base_url, seed=11, **BIG)
-    victim = runner(stack, running(stack, job["id"]), names)
-    rescuer = next(n for n in names if n != victim)
+    job, victim, rescuer = big_job_on_two_workers(stack, seed=11)
     orphans = pool_children(stack, victim)
     killed_at = kill_main(stack, victim)
     final = wait_final(stack.base_url, job["id"], timeout_s=180)
@@ -102,10 +107,7 @@ def test_worker_main_process_sigkilled_mid_job_resumes_on_another_worker(workerl
 
 def test_paused_worker_comes_back_to_a_superseded_job_and_publishes_nothing(workerless):
     stack = workerless
-    names = two_workers(stack)
-    job = submit(stack.base_url, seed=12, **BIG)
-    victim = runner(stack, running(stack, job["id"]), names)
-    rescuer = next(n for n in names if n != victim)
+    job, victim, rescuer = big_job_on_two_workers(stack, seed=12)
     group = stack.procs[victim].pid
     os.killpg(group, signal.SIGSTOP)  # main process and pool child: a partitioned host
     try:
