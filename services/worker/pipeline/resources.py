@@ -69,7 +69,7 @@ class _Sampler:
         self._thread: threading.Thread | None = None
 
     def open_window(self) -> None:
-        rss = self.proc.memory_info().rss
+        rss = int(self.proc.memory_info().rss)
         with self._lock:
             self._peak, self._window = rss, self._window + 1
         if self._thread is None:
@@ -78,14 +78,14 @@ class _Sampler:
 
     def close_window(self) -> int:
         """Return the window's peak RSS in bytes."""
-        rss = self.proc.memory_info().rss
+        rss = int(self.proc.memory_info().rss)
         with self._lock:
             return max(self._peak, rss)
 
     def _run(self) -> None:
         while not self.stop.wait(self.interval_s):
             window = self._window
-            rss = self.proc.memory_info().rss
+            rss = int(self.proc.memory_info().rss)
             with self._lock:
                 if window == self._window and rss > self._peak:
                     self._peak = rss

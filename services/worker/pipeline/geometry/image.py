@@ -115,7 +115,8 @@ def _nearest_flat(valid: BoolArray) -> tuple[npt.NDArray[np.intp], BoolArray]:
     cols = np.arange(width, dtype=np.int32)
     pick = np.where(cols - left_idx <= right_idx - cols, left_idx, right_idx)
     np.clip(pick, 0, width - 1, out=pick)
-    return pick + _row_offsets(valid.shape), valid.any(axis=1)
+    has: BoolArray = np.any(valid, axis=1)
+    return pick + _row_offsets(valid.shape), has
 
 
 def nearest_along_row(values: npt.NDArray[np.floating], valid: BoolArray) -> npt.NDArray[np.float64]:
