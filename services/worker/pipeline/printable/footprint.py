@@ -22,6 +22,7 @@ from scipy import ndimage
 from services.worker.pipeline.geometry.heightfield import pinch_points
 from services.worker.pipeline.params import PrintParams
 from services.worker.pipeline.printable.islands import bridge_pieces, kept_pieces
+from services.worker.pipeline.printable.morphology import dilate, erode, fill_holes
 from services.worker.pipeline.types import BoolArray
 from shared.errors import DegenerateGeometryError, RegionOutsideDataError
 from shared.schemas import Footprint
@@ -216,11 +217,6 @@ def _box_nodes(box: NodeBox, shape: tuple[int, int]) -> BoolArray:
     return nodes
 
 
-def _disc(radius: int) -> BoolArray:
-    r = np.arange(-radius, radius + 1)
-    return np.asarray(r[:, None] ** 2 + r[None, :] ** 2 <= radius * radius + radius, dtype=bool)
-
-
 def _measured_nodes(measured: BoolArray, radius: int, min_share: float, bay_radius: int) -> list[BoolArray]:
     """Well-measured nodes: gaps and notches closed, strays and spurs opened away; the pieces kept, holes filled.
 
@@ -233,17 +229,16 @@ def _measured_nodes(measured: BoolArray, radius: int, min_share: float, bay_radi
     """
     nodes = measured
     if radius > 0:
-        disc = _disc(radius)
         # Pad so the closing does not eat the grid's border (outside counts as not measured).
         pad = radius + 1
         padded = np.pad(nodes, pad)
-        padded = ndimage.binary_opening(ndimage.binary_closing(padded, disc), disc)
+        padded = dilate(erode(erode(dilate(padded, radius), radius), radius), radius)  # closing, then opening
         nodes = padded[pad:-pad, pad:-pad]
         if not nodes.any():  # a sliver thinner than the smoothing: follow it unsmoothed
             nodes = measured
         bays = _sealed_bays(nodes, measured, bay_radius)
         if bays.any():
-            opened = ndimage.binary_opening(np.pad(ndimage.binary_fill_holes(nodes) & ~bays, pad), disc)
+            opened = dilate(erode(np.pad(fill_holes(nodes) & ~bays, pad), radius), radius)
             nodes = opened[pad:-pad, pad:-pad] if opened.any() else nodes
     return kept_pieces(nodes, min_share)
 
@@ -264,17 +259,24 @@ def _sealed_bays(nodes: BoolArray, measured: BoolArray, bay_radius: int) -> Bool
         The bays' nodes (whole pieces).
     """
     # Through channels ≥ 3 nodes wide only: a bay behind a narrower crack stays whole (a crack would print).
-    open_ground = ndimage.binary_opening(np.pad(~measured, 2, constant_values=True), _disc(1), border_value=1)
+    open_ground = dilate(erode(np.pad(~measured, 2, constant_values=True), 1, border=True), 1, border=True)
     labels, _ = ndimage.label(open_ground)
     outside = np.asarray(labels == labels[0, 0], dtype=bool)[2:-2, 2:-2]
-    taken: BoolArray = np.asarray(ndimage.binary_fill_holes(nodes), dtype=bool) & outside
+    taken: BoolArray = fill_holes(nodes) & outside
     if not taken.any():
         return taken
-    pieces, n = ndimage.label(taken)
-    depth = ndimage.distance_transform_edt(np.pad(taken, 1))[1:-1, 1:-1]
+    # Within the bounding box of what is taken, framed by one node not taken: a node's nearest
+    # node not taken lies inside that frame (clamping any farther one onto the frame brings it
+    # nearer), so the depths are those over the whole grid, at the cost of the box only.
+    rows, cols = np.nonzero(taken)
+    box = np.s_[rows.min() : rows.max() + 1, cols.min() : cols.max() + 1]
+    pieces, n = ndimage.label(taken[box])
+    depth = ndimage.distance_transform_edt(np.pad(taken[box], 1))[1:-1, 1:-1]
     deepest = ndimage.maximum(depth, pieces, index=np.arange(1, n + 1))
     wide = np.concatenate([[False], np.asarray(deepest) > bay_radius])
-    return np.asarray(wide[pieces], dtype=bool)
+    bays = np.zeros_like(taken)
+    bays[box] = wide[pieces]
+    return bays
 
 
 def _largest_piece(mask: BoolArray) -> BoolArray:
@@ -284,7 +286,7 @@ def _largest_piece(mask: BoolArray) -> BoolArray:
         return np.asarray(mask, dtype=bool)
     sizes = np.bincount(labels.ravel())
     sizes[0] = 0
-    return np.asarray(ndimage.binary_fill_holes(labels == int(np.argmax(sizes))), dtype=bool)
+    return fill_holes(labels == int(np.argmax(sizes)))
 
 
 def clean_cells(cells: BoolArray) -> BoolArray:
@@ -304,7 +306,7 @@ def clean_cells(cells: BoolArray) -> BoolArray:
         cells = cells.copy()
         cells[pi[west] + 1, pj[west]] = True
         cells[pi[~west] + 1, pj[~west] + 1] = True
-        cells = np.asarray(ndimage.binary_fill_holes(cells), dtype=bool)
+        cells = fill_holes(cells)
 
 
 def _best_rectangle(measured: BoolArray, min_fraction: float) -> NodeBox:

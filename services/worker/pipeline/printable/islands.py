@@ -16,6 +16,7 @@ from __future__ import annotations
 import numpy as np
 from scipy import ndimage
 
+from services.worker.pipeline.printable.morphology import fill_holes
 from services.worker.pipeline.types import BoolArray, IntArray
 
 __all__ = ["bridge_pieces", "kept_pieces"]
@@ -45,7 +46,7 @@ def kept_pieces(mask: BoolArray, min_share: float) -> list[BoolArray]:
     order = np.argsort(-sizes[1:], kind="stable") + 1
     largest = int(sizes[order[0]])
     keep = [int(k) for k in order if sizes[k] >= min_share * largest] or [int(order[0])]
-    return [np.asarray(ndimage.binary_fill_holes(labels == k), dtype=bool) for k in keep]
+    return [fill_holes(labels == k) for k in keep]
 
 
 def bridge_pieces(pieces: list[BoolArray], width: float) -> BoolArray:
