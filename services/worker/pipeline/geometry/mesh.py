@@ -248,6 +248,8 @@ class EdgeReport(NamedTuple):
     winding_consistent: bool
     euler_number: int
     halfedges_paired: bool
+    components: int = 0  # vertex-connected face components, when asked for
+    lcc: float = 0.0  # the largest one's share of the faces, when asked for
 
 
 def edge_topology(faces: IntArray, n_vertices: int) -> tuple[bool, bool, int]:
@@ -275,7 +277,7 @@ def edge_topology(faces: IntArray, n_vertices: int) -> tuple[bool, bool, int]:
     return report.closed, report.winding_consistent, report.euler_number
 
 
-def edge_report(faces: IntArray, n_vertices: int) -> EdgeReport:
+def edge_report(faces: IntArray, n_vertices: int, *, components: bool = False) -> EdgeReport:
     """Edge topology of a triangle mesh: :func:`edge_topology` plus manifold3d's halfedge pairing.
 
     One sort of the directed edges, each packed as ``(undirected key) · 2 + direction`` in an
@@ -287,6 +289,10 @@ def edge_report(faces: IntArray, n_vertices: int) -> EdgeReport:
     faces : (m, 3) int64
         Indices below ``max(n_vertices, faces.max() + 1)`` < 2³¹.
     n_vertices : int
+    components : bool
+        Also count the face components, as :func:`component_summary` (``shared="vertex"``)
+        does: from the sorted edges, already in the row order of a sparse graph on the vertices
+        (about half the cost of that function's face–vertex graph).
 
     Returns
     -------
@@ -294,7 +300,8 @@ def edge_report(faces: IntArray, n_vertices: int) -> EdgeReport:
         ``closed``, ``winding_consistent``, ``euler_number`` as :func:`edge_topology`;
         ``halfedges_paired``: every edge between two distinct vertices is run as often in one
         direction as in the other, the condition under which manifold3d pairs every halfedge
-        (its ``NotManifold`` test; ``True`` for no faces, as manifold3d's empty mesh).
+        (its ``NotManifold`` test; ``True`` for no faces, as manifold3d's empty mesh);
+        ``components`` and ``lcc`` as :func:`component_summary`, when asked for (else 0).
     """
     if faces.size == 0:
         return EdgeReport(False, False, 0, True)
@@ -328,7 +335,24 @@ def edge_report(faces: IntArray, n_vertices: int) -> EdgeReport:
     referenced = np.zeros(n, dtype=bool)
     referenced[start] = True
     euler = int(np.count_nonzero(referenced[:n_vertices])) - int(starts.size) + int(faces.shape[0])
-    return EdgeReport(bool((counts == 2).all()), bool(opposite.all()), euler, bool(balanced.all()))
+    pieces, lcc = _edge_components(edge[starts], n, faces[:, 0]) if components else (0, 0.0)
+    return EdgeReport(bool((counts == 2).all()), bool(opposite.all()), euler, bool(balanced.all()), pieces, lcc)
+
+
+def _edge_components(edges: IntArray, n: int, first: IntArray) -> tuple[int, float]:
+    """Face components from a mesh's sorted unique edge keys ``low · n + high`` (see :func:`edge_report`).
+
+    Faces sharing a vertex are joined through the edges at it, so the faces' components are
+    the vertex graph's, each face in its first corner's (``first``: (m,) int64).
+    """
+    low, high = np.divmod(edges, n)
+    # Sorted keys list each low vertex's edges together, high vertices increasing: CSR rows.
+    indptr = np.zeros(n + 1, dtype=np.int64)
+    np.cumsum(np.bincount(low, minlength=n), out=indptr[1:])
+    graph = sparse.csr_matrix((np.ones(edges.size), high, indptr), shape=(n, n))
+    _, labels = csgraph.connected_components(graph, directed=False)
+    sizes = np.bincount(labels.take(first))
+    return int(np.count_nonzero(sizes)), float(sizes.max() / first.size)
 
 
 def largest_component(vertices: FloatArray, faces: IntArray) -> tuple[FloatArray, IntArray]:

@@ -2,8 +2,8 @@
 
 :func:`check_printable` is shared by the printable stage (both routes end in it) and the
 printability metrics (which re-check a mesh whose report lacks a key), so it lives in this
-leaf rather than in either.  Closedness, winding and the Euler number come from one sort of the
-mesh's edges (:func:`~services.worker.pipeline.geometry.mesh.edge_report`, trimesh's
+leaf rather than in either.  Closedness, winding, the Euler number and the face components come
+from one sort of the mesh's edges (:func:`~services.worker.pipeline.geometry.mesh.edge_report`, trimesh's
 definitions); so does the manifold status, by manifold3d's own tests (finite vertices, indices in
 range, every halfedge paired), which costs a few milliseconds where building the manifold3d
 object costs ~0.1 s per 170k faces.  A route whose mesh is not closed by construction (the voxel
@@ -17,7 +17,7 @@ from typing import Any
 import numpy as np
 
 from services.worker.pipeline.checks import check_shape
-from services.worker.pipeline.geometry.mesh import component_summary, edge_report, signed_volume
+from services.worker.pipeline.geometry.mesh import edge_report, signed_volume
 from services.worker.pipeline.types import FloatArray, IntArray
 
 __all__ = ["check_printable", "manifold_status"]
@@ -48,11 +48,12 @@ def check_printable(vertices: FloatArray, faces: IntArray, *, confirm: bool = Fa
     """
     check_shape(vertices, ("n", 3), "vertices")
     check_shape(faces, ("m", 3), "faces")
-    edges = edge_report(faces, vertices.shape[0]) if _in_range(faces, vertices.shape[0]) else None
+    in_range = _in_range(faces, vertices.shape[0])
+    edges = edge_report(faces, vertices.shape[0], components=True) if in_range else None
     status = _status(vertices, faces, edges)
     if confirm and status == "NoError":
         status = _manifold3d_status(vertices, faces)
-    components, lcc = component_summary(faces, vertices.shape[0]) if edges is not None else (0, 0.0)
+    components, lcc = (edges.components, edges.lcc) if edges is not None else (0, 0.0)
     closed = edges is not None and edges.closed
     return {
         "watertight": closed and status == "NoError",
