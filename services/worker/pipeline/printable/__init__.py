@@ -25,6 +25,9 @@ to such a grid), ``verdict`` (the result type and the watertight/volume requirem
 
 from __future__ import annotations
 
+from enum import Enum
+from typing import TypeVar
+
 import numpy as np
 
 from services.worker.pipeline.geometry.dem import Dem
@@ -109,18 +112,8 @@ def make_printable(
     NotPrintableError
         The built solid failed the watertight / volume check.
     """
-    try:
-        mode = PrintMode(mode)
-    except ValueError:
-        raise InputError(
-            f"unknown print mode {mode!r}; expected one of {[m.value for m in PrintMode]}", mode=str(mode)
-        ) from None
-    size = _positive("print_size_mm", params.print_size_mm if print_size_mm is None else print_size_mm)
-    base = _positive("base_thickness_mm", params.base_thickness_mm if base_thickness_mm is None else base_thickness_mm)
-    exaggeration = _positive(
-        "vertical_exaggeration",
-        params.vertical_exaggeration if vertical_exaggeration is None else vertical_exaggeration,
-    )
+    mode = _choice(PrintMode, mode, "print mode", "mode")
+    size, base, exaggeration = _scales(params, print_size_mm, base_thickness_mm, vertical_exaggeration)
     resolution = params.voxel_resolution if voxel_resolution is None else int(voxel_resolution)
     if resolution < 8:
         raise InputError(f"voxel_resolution must be at least 8, got {resolution}", voxel_resolution=resolution)
@@ -179,25 +172,42 @@ def print_dem(
     if not isinstance(dem, Dem):
         raise InputError(f"print_dem needs a Dem, got {type(dem).__name__}")
     shape = _footprint(params.footprint if footprint is None else footprint, region)
-    size = _positive("print_size_mm", params.print_size_mm if print_size_mm is None else print_size_mm)
-    base = _positive("base_thickness_mm", params.base_thickness_mm if base_thickness_mm is None else base_thickness_mm)
-    exaggeration = _positive(
-        "vertical_exaggeration",
-        params.vertical_exaggeration if vertical_exaggeration is None else vertical_exaggeration,
-    )
+    size, base, exaggeration = _scales(params, print_size_mm, base_thickness_mm, vertical_exaggeration)
     return dem_route(dem, params, shape, region, size, base, exaggeration)
 
 
 def _footprint(value: Footprint | str, region: Region | None) -> Footprint:
-    try:
-        footprint = Footprint(value)
-    except ValueError:
-        raise InputError(
-            f"unknown footprint {value!r}; expected one of {[f.value for f in Footprint]}", footprint=str(value)
-        ) from None
+    footprint = _choice(Footprint, value, "footprint", "footprint")
     if (footprint is Footprint.region) != (region is not None):
         raise InputError("a region is given with footprint=region, and only then", footprint=footprint.value)
     return footprint
+
+
+_Option = TypeVar("_Option", bound=Enum)
+
+
+def _choice(kind: type[_Option], value: object, label: str, field: str) -> _Option:
+    """Return ``kind(value)``, or raise InputError naming the ``label`` and the values it takes (detail ``field``)."""
+    try:
+        return kind(value)
+    except ValueError:
+        raise InputError(
+            f"unknown {label} {value!r}; expected one of {[m.value for m in kind]}", **{field: str(value)}
+        ) from None
+
+
+def _scales(
+    params: PrintParams, size: float | None, base: float | None, exaggeration: float | None
+) -> tuple[float, float, float]:
+    """Return the print size and base thickness (mm) and the vertical exaggeration, each checked positive.
+
+    Each is the job's value where given, else the knob's.
+    """
+    return (
+        _positive("print_size_mm", params.print_size_mm if size is None else size),
+        _positive("base_thickness_mm", params.base_thickness_mm if base is None else base),
+        _positive("vertical_exaggeration", params.vertical_exaggeration if exaggeration is None else exaggeration),
+    )
 
 
 def _bounds(region: Region | None) -> tuple[float, float, float, float] | None:

@@ -76,12 +76,7 @@ def solid_route(
     lo, hi = ground[:, :2].min(axis=0), ground[:, :2].max(axis=0)
     lo, hi = _trim_footprint(ground, faces, lo, hi, params)
     extent = hi - lo
-    cell = float(extent.max()) / params.solid_grid_cells
-    shape = (int(round(extent[1] / cell)) + 1, int(round(extent[0] / cell)) + 1)  # (ny, nx)
-    if min(shape) < 2:
-        raise DegenerateGeometryError(
-            "terrain footprint is too narrow for a height grid", extent_m=extent.tolist(), grid=shape
-        )
+    cell, shape = _grid(extent, params)
     heights, under, weights = rasterize_top(ground, faces, lo, cell, shape)
     covered = under >= 0
     filled = harmonic_fill(heights, covered)
@@ -155,12 +150,7 @@ def _ground_grid(
 ) -> GroundGrid:
     """Rasterise the surface's top over [lo, hi] with ``solid_grid_cells`` cells along the longest side."""
     extent = hi - lo
-    cell = float(extent.max()) / params.solid_grid_cells
-    shape = (int(round(extent[1] / cell)) + 1, int(round(extent[0] / cell)) + 1)  # (ny, nx)
-    if min(shape) < 2:
-        raise DegenerateGeometryError(
-            "terrain footprint is too narrow for a height grid", extent_m=extent.tolist(), grid=shape
-        )
+    cell, shape = _grid(extent, params)
     heights, under, weights = rasterize_top(ground, surface.faces, lo, cell, shape)
     covered = under >= 0
     # A covered node is measured when the nearest corner of the triangle above it was observed.
@@ -168,6 +158,25 @@ def _ground_grid(
     corner = np.argmax(weights[covered], axis=1)
     measured[covered] = surface.observed[surface.faces[under[covered], corner]]
     return GroundGrid(heights, measured, None, np.asarray(lo, dtype=np.float64), cell)
+
+
+def _grid(extent: FloatArray, params: PrintParams, *, check: bool = True) -> tuple[float, tuple[int, int]]:
+    """Return the node spacing (m) and (ny, nx) of a grid over ``extent`` (x, y metres).
+
+    ``solid_grid_cells`` cells along the longest side.
+
+    Raises
+    ------
+    DegenerateGeometryError
+        ``check`` and a side shorter than 2 nodes.
+    """
+    cell = float(extent.max()) / params.solid_grid_cells
+    shape = (int(round(extent[1] / cell)) + 1, int(round(extent[0] / cell)) + 1)  # (ny, nx)
+    if check and min(shape) < 2:
+        raise DegenerateGeometryError(
+            "terrain footprint is too narrow for a height grid", extent_m=extent.tolist(), grid=shape
+        )
+    return cell, shape
 
 
 def _trim_footprint(
@@ -180,8 +189,7 @@ def _trim_footprint(
     extent = hi - lo
     if extent.min() <= 0:
         raise DegenerateGeometryError("surface has no horizontal extent", extent_m=extent.tolist())
-    cell = float(extent.max()) / params.solid_grid_cells
-    shape = (int(round(extent[1] / cell)) + 1, int(round(extent[0] / cell)) + 1)
+    cell, shape = _grid(extent, params, check=False)
     covered = rasterize_coverage(ground, faces, lo, cell, shape)
     if not covered.any():
         raise DegenerateGeometryError("surface covers no cell of its footprint grid", grid=shape)

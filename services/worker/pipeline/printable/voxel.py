@@ -32,13 +32,8 @@ def voxel_route(
 
     Parameters
     ----------
-    surface : Surface
-        Checked surface (camera metres) and its ground frame.
-    params : PrintParams
-    size : float
-        Longest horizontal side of the print, mm.
-    exaggeration : float
-        Factor applied to heights.
+    surface, params, size, exaggeration
+        As :func:`~services.worker.pipeline.printable.solid.solid_route` (the voxel route makes no base).
     resolution : int
         Voxels along the longest side of the (exaggerated) ground-frame bbox.
 
