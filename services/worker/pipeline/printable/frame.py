@@ -58,7 +58,9 @@ def ground_frame(
     """
     a, b, c = face_corners(vertices, faces)  # (3, m) each
     centroids = (a + b + c) / 3.0  # (3, m); = vertices[faces].mean(axis=1).T, bit for bit, 3× faster
-    areas = 0.5 * np.linalg.norm(corner_normals(a, b, c), axis=1)  # = triangle_areas, bit for bit
+    n = corner_normals(a, b, c).T  # (3, m)
+    # = triangle_areas, bit for bit: norm's sum of squares runs x, y, z left to right, as here (~3× faster).
+    areas = 0.5 * np.sqrt(n[0] * n[0] + n[1] * n[1] + n[2] * n[2])
     if not np.isfinite(areas).all() or areas.sum() <= 0:
         raise DegenerateGeometryError("mesh has zero surface area", faces=int(faces.shape[0]))
     centre, normal = _robust_plane(centroids, areas, params)
@@ -119,11 +121,14 @@ def _robust_plane(points: FloatArray, weights: FloatArray, params: PrintParams) 
         return shift, second - np.outer(shift, shift)
 
     shift, normal, w = np.zeros(3), np.array([0.0, 1.0, 0.0]), weights
+    first = centred(weights)  # the first round's, and the spread's below
     residual, scaled = np.empty_like(weights), np.empty_like(weights)
-    for _ in range(params.ground_iterations):
-        shift, cov = centred(w)
+    for round_ in range(params.ground_iterations):
+        shift, cov = centred(w) if round_ else first
         _, vecs = np.linalg.eigh(cov)
         normal = vecs[:, 0]
+        if round_ == params.ground_iterations - 1:
+            break  # the last round's weights would never be read
         np.einsum("i,im->m", normal, offset, out=residual)
         residual -= float(normal @ shift)
         np.abs(residual, out=residual)
@@ -134,7 +139,7 @@ def _robust_plane(points: FloatArray, weights: FloatArray, params: PrintParams) 
         np.square(scaled, out=scaled)
         scaled += 1.0
         w = np.divide(weights, scaled)
-    mean, cov = centred(weights)
+    mean, cov = first
     spread = np.linalg.eigvalsh(cov + np.outer(shift - mean, shift - mean))  # the covariance about the centre
     if spread[1] <= 1e-12 * max(spread[2], 1e-300):
         raise DegenerateGeometryError("surface is a line or a point: no ground plane", eigenvalues=spread.tolist())

@@ -22,7 +22,7 @@ from services.worker.pipeline.geometry.verdict import check_printable
 from services.worker.pipeline.params import PrintParams
 from services.worker.pipeline.printable.footprint import cell_nodes, footprint_plan, region_box
 from services.worker.pipeline.printable.verdict import PrintableResult
-from services.worker.pipeline.types import BoolArray, FloatArray, IntArray, Mesh
+from services.worker.pipeline.types import BoolArray, FloatArray, Mesh
 from shared.errors import DegenerateGeometryError
 from shared.schemas import Footprint
 
@@ -214,37 +214,35 @@ def harmonic_fill(heights: FloatArray, known: BoolArray, *, needed: BoolArray | 
         solved[labels[needed & unknown]] = True
         solved[0] = False  # label 0 is the known nodes
         unknown = solved[labels]
-    n_unknown = int(unknown.sum())
+    flat = np.flatnonzero(unknown)  # row-major: the unknowns' order in the system
+    n_unknown = flat.size
     if n_unknown == 0:
         return out
     ny, nx = heights.shape
-    index = np.full(heights.shape, -1, dtype=np.int64)
-    index[unknown] = np.arange(n_unknown)
-    rows: list[IntArray] = []
-    cols: list[IntArray] = []
-    degree = np.zeros(heights.shape)
-    rhs = np.zeros(heights.shape)
-    values = np.where(known, heights, 0.0)
-    for di, dj in ((1, 0), (-1, 0), (0, 1), (0, -1)):
-        # Pairs (p, q) of grid neighbours with p unknown: p gains degree, q joins the row or rhs.
-        p_sl = (slice(max(-di, 0), ny - max(di, 0)), slice(max(-dj, 0), nx - max(dj, 0)))
-        q_sl = (slice(max(di, 0), ny - max(-di, 0)), slice(max(dj, 0), nx - max(-dj, 0)))
-        p_unknown = unknown[p_sl]
-        degree[p_sl] += p_unknown
-        q_idx = index[q_sl]
-        link = p_unknown & (q_idx >= 0)
-        rows.append(index[p_sl][link])
-        cols.append(q_idx[link])
-        rhs[p_sl] += np.where(p_unknown & known[q_sl], values[q_sl], 0.0)
-    r = np.concatenate(rows)
-    c = np.concatenate(cols)
-    diag = degree[unknown]
-    matrix = sparse.csr_matrix(
-        (
-            np.concatenate([diag, -np.ones(r.size)]),
-            (np.concatenate([np.arange(n_unknown), r]), np.concatenate([np.arange(n_unknown), c])),
-        ),
-        shape=(n_unknown, n_unknown),
-    )
-    out[unknown] = solve_spd(matrix, rhs[unknown])
+    index = np.full(ny * nx, -1, dtype=np.int64)
+    index[flat] = np.arange(n_unknown)
+    values = np.where(known, heights, 0.0).ravel()
+    known_flat = known.ravel()
+    row, col = np.divmod(flat, nx)
+    degree = np.zeros(n_unknown)
+    rhs = np.zeros(n_unknown)
+    # Per unknown node, its four links as columns (−1: none), in increasing column order.
+    links = np.full((n_unknown, 5), -1, dtype=np.int64)
+    links[:, 2] = np.arange(n_unknown)
+    # The rhs sums its neighbours' fixed values in this order (down, up, right, left), so the
+    # same bits as summing them over the whole grid.
+    for di, dj, slot in ((1, 0, 4), (-1, 0, 0), (0, 1, 3), (0, -1, 1)):
+        inside = (row + di >= 0) & (row + di < ny) & (col + dj >= 0) & (col + dj < nx)
+        q = np.where(inside, flat + di * nx + dj, flat)
+        degree += inside
+        rhs += np.where(inside & known_flat[q], values[q], 0.0)
+        links[:, slot] = np.where(inside, index[q], -1)
+    # Symmetric, so these CSR rows (columns increasing) are its CSC columns too: SuperLU's canonical input.
+    kept = links >= 0
+    entries = np.full((n_unknown, 5), -1.0)
+    entries[:, 2] = degree
+    indptr = np.zeros(n_unknown + 1, dtype=np.int64)
+    np.cumsum(kept.sum(axis=1), out=indptr[1:])
+    matrix = sparse.csc_matrix((entries[kept], links[kept], indptr), shape=(n_unknown, n_unknown))
+    np.put(out, flat, solve_spd(matrix, rhs))
     return out

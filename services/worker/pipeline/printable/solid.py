@@ -13,7 +13,7 @@ import numpy as np
 
 from services.worker.pipeline.checks import check_shape
 from services.worker.pipeline.geometry.heightfield import heightfield_layout
-from services.worker.pipeline.geometry.raster import rasterize_coverage, rasterize_top
+from services.worker.pipeline.geometry.raster import rasterize_coverage, rasterize_top, top_faces
 from services.worker.pipeline.geometry.transform import affine, apply_transform
 from services.worker.pipeline.geometry.verdict import check_printable
 from services.worker.pipeline.params import PrintParams
@@ -151,13 +151,17 @@ def _ground_grid(
     """Rasterise the surface's top over [lo, hi] with ``solid_grid_cells`` cells along the longest side."""
     extent = hi - lo
     cell, shape = _grid(extent, params)
-    heights, under, weights = rasterize_top(ground, surface.faces, lo, cell, shape)
-    covered = under >= 0
-    # A covered node is measured when the nearest corner of the triangle above it was observed.
-    measured = np.zeros(shape, dtype=bool)
-    corner = np.argmax(weights[covered], axis=1)
-    measured[covered] = surface.observed[surface.faces[under[covered], corner]]
-    return GroundGrid(heights, measured, None, np.asarray(lo, dtype=np.float64), cell)
+    # The covered nodes only (rasterize_top's values there, without its full weight grid).
+    top = top_faces(ground, surface.faces, lo, cell, shape)
+    heights = np.full(shape[0] * shape[1], np.nan)
+    heights[top.node] = top.height
+    # A covered node is measured when the nearest corner of the triangle above it was observed:
+    # the first of the largest barycentric weights, as argmax over (1 − l1 − l2, l1, l2) picks it.
+    l0 = 1.0 - top.l1 - top.l2
+    corner = np.where((l0 >= top.l1) & (l0 >= top.l2), 0, np.where(top.l1 >= top.l2, 1, 2))
+    measured = np.zeros(shape[0] * shape[1], dtype=bool)
+    measured[top.node] = surface.observed[surface.faces[top.face, corner]]
+    return GroundGrid(heights.reshape(shape), measured.reshape(shape), None, np.asarray(lo, dtype=np.float64), cell)
 
 
 def _grid(extent: FloatArray, params: PrintParams, *, check: bool = True) -> tuple[float, tuple[int, int]]:
