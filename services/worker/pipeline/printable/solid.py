@@ -21,7 +21,7 @@ from services.worker.pipeline.printable.footprint import footprint_plan
 from services.worker.pipeline.printable.frame import Surface
 from services.worker.pipeline.printable.masked import GroundGrid, grid_print, harmonic_fill
 from services.worker.pipeline.printable.verdict import PrintableResult
-from services.worker.pipeline.types import FloatArray, IntArray, Mesh
+from services.worker.pipeline.types import BoolArray, FloatArray, IntArray, Mesh
 from shared.errors import DegenerateGeometryError, RegionOutsideDataError
 from shared.schemas import Footprint
 
@@ -188,18 +188,57 @@ def _trim_footprint(
 ) -> tuple[FloatArray, FloatArray]:
     """Shrink the footprint rectangle while an edge row/column is mostly empty.
 
-    Strays and wedge tips would otherwise stretch the print over invented terrain.
+    Strays and wedge tips would otherwise stretch the print over invented terrain.  The trim
+    reads the coverage of border rows and columns only, so the surface is rasterised over bands
+    along the border (a tenth of each side, then twice as wide while the trim runs past them):
+    a rover view trims 1–26 nodes a side, and the bands hold about a third of the triangles.
     """
     extent = hi - lo
     if extent.min() <= 0:
         raise DegenerateGeometryError("surface has no horizontal extent", extent_m=extent.tolist())
     cell, shape = _grid(extent, params, check=False)
-    covered = rasterize_coverage(ground, faces, lo, cell, shape)
-    if not covered.any():
-        raise DegenerateGeometryError("surface covers no cell of its footprint grid", grid=shape)
-    r0, r1, c0, c1 = 0, shape[0], 0, shape[1]
+    ny, nx = shape
+    # Node units, as the rasteriser takes them.
+    x = (ground[:, 0] - lo[0]) / cell
+    y = (ground[:, 1] - lo[1]) / cell
+    band = (max(ny // 10, 1), max(nx // 10, 1))
+    while True:
+        whole = 2 * band[0] >= ny or 2 * band[1] >= nx
+        if whole:
+            near_faces = faces
+        else:
+            # A triangle over a node of a band has a corner in it: within 1e-9 of the node
+            # (the rasteriser's tolerance) on the band's side, and the bands are half-planes.
+            near = (y < band[0]) | (y > ny - 1 - band[0]) | (x < band[1]) | (x > nx - 1 - band[1])
+            corners = np.ascontiguousarray(faces.T)
+            near_faces = faces[near.take(corners[0]) | near.take(corners[1]) | near.take(corners[2])]
+        covered = rasterize_coverage(ground, near_faces, lo, cell, shape)
+        if not covered.any() and whole:
+            raise DegenerateGeometryError("surface covers no cell of its footprint grid", grid=shape)
+        bounds = _trimmed(covered, params.solid_edge_coverage, None if whole else band) if covered.any() else None
+        if bounds is not None:
+            break
+        band = (2 * band[0], 2 * band[1])
+    r0, r1, c0, c1 = bounds
+    new_lo = lo + cell * np.array([c0, r0])
+    new_hi = lo + cell * np.array([c1 - 1, r1 - 1])
+    return new_lo, np.minimum(new_hi, hi)
+
+
+def _trimmed(covered: BoolArray, min_coverage: float, band: tuple[int, int] | None) -> tuple[int, int, int, int] | None:
+    """Node rows ``r0:r1`` and columns ``c0:c1`` left when edges covered below ``min_coverage`` are dropped.
+
+    ``band``: only the rows and columns within (rows, columns) of the border are known; None
+    when the trim would read one farther in.
+    """
+    ny, nx = covered.shape
+    r0, r1, c0, c1 = 0, ny, 0, nx
     # Each step drops one row or column; at most ny + nx cheap steps.
     while r1 - r0 > 2 and c1 - c0 > 2:
+        if band is not None and not (
+            r0 < band[0] and r1 - 1 >= ny - band[0] and c0 < band[1] and c1 - 1 >= nx - band[1]
+        ):
+            return None
         edges = (
             covered[r0, c0:c1].mean(),
             covered[r1 - 1, c0:c1].mean(),
@@ -207,7 +246,7 @@ def _trim_footprint(
             covered[r0:r1, c1 - 1].mean(),
         )
         worst = int(np.argmin(edges))
-        if edges[worst] >= params.solid_edge_coverage:
+        if edges[worst] >= min_coverage:
             break
         if worst == 0:
             r0 += 1
@@ -217,9 +256,7 @@ def _trim_footprint(
             c0 += 1
         else:
             c1 -= 1
-    new_lo = lo + cell * np.array([c0, r0])
-    new_hi = lo + cell * np.array([c1 - 1, r1 - 1])
-    return new_lo, np.minimum(new_hi, hi)
+    return r0, r1, c0, c1
 
 
 def heightfield_solid(heights: FloatArray, cell: float) -> tuple[FloatArray, IntArray]:
