@@ -8,6 +8,7 @@ import trimesh
 
 from services.worker.pipeline.geometry.mesh import (
     component_summary,
+    edge_report,
     edge_topology,
     face_components,
     largest_component,
@@ -145,3 +146,16 @@ def test_corner_rows_give_the_gathered_triangles_numbers_bit_for_bit(seed: int) 
     # The einsum over gathered rows the volume was first written with.
     reference = float(np.einsum("ij,ij->i", tri[:, 0], np.cross(tri[:, 1], tri[:, 2])).sum() / 6.0)
     assert signed_volume(vertices, faces) == reference
+
+
+def test_edge_report_counts_the_components_as_component_summary():
+    rng = np.random.default_rng(11)
+    for k in range(200):
+        n = int(rng.integers(1, 50))
+        faces = rng.integers(0, n, size=(int(rng.integers(1, 60)), 3))
+        if k % 2:  # clustered indices: several pieces
+            faces = (faces // 3) * 3 + rng.integers(0, 3, size=faces.shape)
+        n_vertices = int(faces.max()) + 1 + int(rng.integers(0, 4))
+        report = edge_report(faces, n_vertices, components=True)
+        assert (report.components, report.lcc) == component_summary(faces, n_vertices)
+        assert report[:4] == edge_report(faces, n_vertices)[:4]

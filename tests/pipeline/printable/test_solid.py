@@ -123,3 +123,33 @@ def test_heightfield_solid_volume_is_exact():
 def test_heightfield_solid_rejects_heights_at_the_base():
     with pytest.raises(DegenerateGeometryError, match="above the base"):
         heightfield_solid(np.zeros((3, 3)), 1.0)
+
+
+def test_trim_over_border_bands_equals_the_trim_over_the_whole_grid():
+    from services.worker.pipeline.geometry.raster import rasterize_coverage
+    from services.worker.pipeline.printable.solid import _grid, _trim_footprint, _trimmed
+
+    rng = np.random.default_rng(5)
+    deep = 0
+    for k in range(60):
+        params = PARAMS.model_copy(update={"solid_grid_cells": int(rng.integers(8, 80))})
+        points = rng.random((300, 3)) * [rng.uniform(0.5, 3.0), 1.0, 1.0]
+        if k % 2:  # a long, thin stray arm: the trim runs far past a tenth of the side
+            points[:15, 0] = rng.uniform(3.0, 10.0, size=15)
+            points[:15, 1] *= 0.1
+        order = np.argsort(points[:, 0] + 0.01 * points[:, 1])
+        strips = np.stack([order[:-2], order[1:-1], order[2:]], axis=1)
+        faces = np.concatenate([rng.integers(0, 300, size=(30, 3)), strips])
+        lo, hi = points[:, :2].min(axis=0), points[:, :2].max(axis=0)
+        cell, shape = _grid(hi - lo, params, check=False)
+        covered = rasterize_coverage(points, faces, lo, cell, shape)
+        if not covered.any():
+            with pytest.raises(DegenerateGeometryError):
+                _trim_footprint(points, faces, lo, hi, params)
+            continue
+        r0, r1, c0, c1 = _trimmed(covered, params.solid_edge_coverage, None)
+        new_lo, new_hi = _trim_footprint(points, faces, lo, hi, params)
+        assert np.array_equal(new_lo, lo + cell * np.array([c0, r0]))
+        assert np.array_equal(new_hi, np.minimum(lo + cell * np.array([c1 - 1, r1 - 1]), hi))
+        deep += max(c0, r0, shape[1] - c1, shape[0] - r1) * 10 > min(shape)
+    assert deep > 10
