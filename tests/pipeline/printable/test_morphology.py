@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from scipy import ndimage
 
-from services.worker.pipeline.printable.morphology import dilate, disc, erode, fill_holes
+from services.worker.pipeline.printable.morphology import dilate, disc, erode, fill_holes, interior
 
 
 def _masks() -> list[np.ndarray]:
@@ -35,3 +35,10 @@ def test_fill_holes_equals_ndimage() -> None:
     for mask in _masks():
         assert np.array_equal(fill_holes(mask), ndimage.binary_fill_holes(mask))
         assert np.array_equal(fill_holes(~mask), ndimage.binary_fill_holes(~mask))
+
+
+@pytest.mark.parametrize("radius", [0, 1, 2, 6])
+def test_interior_equals_the_thresholded_distance_transform(radius: int) -> None:
+    for mask in _masks():
+        expected = ndimage.distance_transform_edt(np.pad(mask, 1))[1:-1, 1:-1] > radius
+        assert np.array_equal(interior(mask, radius), expected)

@@ -22,7 +22,7 @@ from scipy import ndimage
 from services.worker.pipeline.geometry.heightfield import pinch_points
 from services.worker.pipeline.params import PrintParams
 from services.worker.pipeline.printable.islands import bridge_pieces, kept_pieces
-from services.worker.pipeline.printable.morphology import dilate, erode, fill_holes
+from services.worker.pipeline.printable.morphology import dilate, erode, fill_holes, interior
 from services.worker.pipeline.types import BoolArray
 from shared.errors import DegenerateGeometryError, RegionOutsideDataError
 from shared.schemas import Footprint
@@ -265,18 +265,12 @@ def _sealed_bays(nodes: BoolArray, measured: BoolArray, bay_radius: int) -> Bool
     taken: BoolArray = fill_holes(nodes) & outside
     if not taken.any():
         return taken
-    # Within the bounding box of what is taken, framed by one node not taken: a node's nearest
-    # node not taken lies inside that frame (clamping any farther one onto the frame brings it
-    # nearer), so the depths are those over the whole grid, at the cost of the box only.
-    rows, cols = np.nonzero(taken)
-    box = np.s_[rows.min() : rows.max() + 1, cols.min() : cols.max() + 1]
-    pieces, n = ndimage.label(taken[box])
-    depth = ndimage.distance_transform_edt(np.pad(taken[box], 1))[1:-1, 1:-1]
-    deepest = ndimage.maximum(depth, pieces, index=np.arange(1, n + 1))
-    wide = np.concatenate([[False], np.asarray(deepest) > bay_radius])
-    bays = np.zeros_like(taken)
-    bays[box] = wide[pieces]
-    return bays
+    pieces, n = ndimage.label(taken)
+    # A piece is wide when some node of it lies farther than bay_radius from all it does not take.
+    wide = np.zeros(n + 1, dtype=bool)
+    wide[pieces[interior(taken, bay_radius)]] = True
+    wide[0] = False
+    return np.asarray(wide[pieces], dtype=bool)
 
 
 def _largest_piece(mask: BoolArray) -> BoolArray:
