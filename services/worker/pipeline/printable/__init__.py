@@ -231,9 +231,11 @@ def _checked_surface(mesh: Mesh) -> tuple[FloatArray, IntArray]:
             index_range=[int(faces.min()), int(faces.max())],
             vertices=int(vertices.shape[0]),
         )
-    # A vertex mask, not np.unique: the same set without sorting 10⁵–10⁶ indices.
-    used = np.zeros(vertices.shape[0], dtype=bool)
-    used[faces.ravel()] = True
-    if not np.isfinite(vertices[used]).all():
-        raise DegenerateGeometryError("completion mesh has non-finite vertices", faces=int(faces.shape[0]))
+    # All finite (the usual case) needs no look at which are used; else a vertex mask, not
+    # np.unique: the same set without sorting 10⁵–10⁶ indices.
+    if not np.isfinite(vertices).all():
+        used = np.zeros(vertices.shape[0], dtype=bool)
+        used[faces.ravel()] = True
+        if not np.isfinite(vertices[used]).all():
+            raise DegenerateGeometryError("completion mesh has non-finite vertices", faces=int(faces.shape[0]))
     return vertices, faces

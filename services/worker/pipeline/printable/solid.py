@@ -73,7 +73,7 @@ def solid_route(
         return _footprint_route(surface, params, size, base, exaggeration, footprint, region)
     vertices, faces, observed, frame = surface.vertices, surface.faces, surface.observed, surface.frame
     ground = apply_transform(frame, vertices)
-    lo, hi = ground[:, :2].min(axis=0), ground[:, :2].max(axis=0)
+    lo, hi = _xy_bounds(ground)
     lo, hi = _trim_footprint(ground, faces, lo, hi, params)
     extent = hi - lo
     cell, shape = _grid(extent, params)
@@ -120,14 +120,14 @@ def _footprint_route(
 ) -> PrintableResult:
     """Print the footprint's cells of the rasterised top, re-gridded finely over the footprint."""
     ground = apply_transform(surface.frame, surface.vertices)
-    lo, hi = ground[:, :2].min(axis=0), ground[:, :2].max(axis=0)
+    lo, hi = _xy_bounds(ground)
     if footprint is Footprint.region and region is not None:
         lo = np.maximum(lo, [region[0], region[2]])
         hi = np.minimum(hi, [region[1], region[3]])
         if (hi <= lo).any():
             raise RegionOutsideDataError(
                 "the requested region lies outside the reconstructed terrain",
-                region=list(region), terrain_m=[*ground[:, :2].min(axis=0), *ground[:, :2].max(axis=0)],
+                region=list(region), terrain_m=[*_xy_bounds(ground)[0], *_xy_bounds(ground)[1]],
             )  # fmt: skip
     else:
         lo, hi = _trim_footprint(ground, surface.faces, lo, hi, params)
@@ -143,6 +143,15 @@ def _footprint_route(
             plan = None  # a new grid: grid_print plans its footprint
     result = grid_print(grid, footprint, params, size, base, exaggeration, region=region, plan=plan)
     return PrintableResult(result.mesh, result.report, result.transform @ surface.frame, grid=result.grid)
+
+
+def _xy_bounds(ground: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """(2,) lowest and highest x, y of (n, 3) points: ``ground[:, :2].min(axis=0)``, ``.max(axis=0)``.
+
+    A column at a time: a reduction down the rows of an (n, 3) array runs ~8× slower.
+    """
+    x, y = ground[:, 0], ground[:, 1]
+    return np.array([x.min(), y.min()]), np.array([x.max(), y.max()])
 
 
 def _ground_grid(
