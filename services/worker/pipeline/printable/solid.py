@@ -248,13 +248,16 @@ def _trimmed(covered: BoolArray, min_coverage: float, band: tuple[int, int] | No
             r0 < band[0] and r1 - 1 >= ny - band[0] and c0 < band[1] and c1 - 1 >= nx - band[1]
         ):
             return None
+        # Covered fractions as .mean() gives them (the same quotient of two integers), without
+        # its float conversion: a few µs a step instead of ~50.
+        width, height = c1 - c0, r1 - r0
         edges = (
-            covered[r0, c0:c1].mean(),
-            covered[r1 - 1, c0:c1].mean(),
-            covered[r0:r1, c0].mean(),
-            covered[r0:r1, c1 - 1].mean(),
+            np.count_nonzero(covered[r0, c0:c1]) / width,
+            np.count_nonzero(covered[r1 - 1, c0:c1]) / width,
+            np.count_nonzero(covered[r0:r1, c0]) / height,
+            np.count_nonzero(covered[r0:r1, c1 - 1]) / height,
         )
-        worst = int(np.argmin(edges))
+        worst = edges.index(min(edges))  # the first of the least, as np.argmin
         if edges[worst] >= min_coverage:
             break
         if worst == 0:
