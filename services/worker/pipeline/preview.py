@@ -21,7 +21,7 @@ from PIL import Image, ImageDraw
 
 from services.worker.pipeline.encode import write_png
 from services.worker.pipeline.export import INFERRED_RGB, OBSERVED_RGB, PLINTH_RGB
-from services.worker.pipeline.geometry.mesh import terrain_inferred_fraction
+from services.worker.pipeline.geometry.mesh import row_lengths, terrain_inferred_fraction
 from services.worker.pipeline.geometry.raster import top_faces
 from services.worker.pipeline.types import BoolArray, FloatArray, IntArray, Mesh
 from shared.errors import DegenerateGeometryError, InputError
@@ -143,7 +143,7 @@ def _render(mesh: Mesh, width: int, height: int) -> tuple[npt.NDArray[np.uint8],
         [(sx - (sx.min() + sx.max()) / 2) * px + cx, -(sy - (sy.min() + sy.max()) / 2) * px + cy, -depth]
     )
     face_n = mesh.face_normals
-    face_n = face_n / np.maximum(np.linalg.norm(face_n, axis=1, keepdims=True), 1e-300)
+    face_n = face_n / np.maximum(row_lengths(face_n), 1e-300)[:, None]
     # Back faces of a closed solid are never visible; culling them also skips the base's long
     # fan triangles, whose screen bounding boxes would dominate the rasteriser's work.
     front = np.flatnonzero(face_n @ forward < 0)
@@ -155,38 +155,36 @@ def _render(mesh: Mesh, width: int, height: int) -> tuple[npt.NDArray[np.uint8],
     # Gouraud shading: light and tint per vertex on the terrain (its 0.4 mm grid is a few
     # pixels per cell, indistinguishable from per-pixel normals), flat per face elsewhere.
     vert_rgb = _tint(mesh.observed, mesh.plinth) * _lambert(vert_n)[:, None]  # (n, 3)
-    pix_face = front[top.face]
-    on_terrain = terrain[pix_face]
-    # Flat shading only where a pixel shows a wall or the base (a few % of the faces).
-    structure = pix_face[~on_terrain]
-    shaded = np.empty((pix_face.size, 3), dtype=np.float32)
-    shaded[~on_terrain] = (np.array(_STRUCTURE_RGB, dtype=np.float32) / 255.0) * _lambert(face_n[structure])[:, None]
+    pix_face = front.take(top.face)
     # Interpolated from the first corner along the two edges (the rasteriser's own l1, l2, which
     # stray past [0, 1] by its 1e-9 inside tolerance only): half the time of normalised
     # barycentric weights through einsum, and the same 8-bit pixels but for a rare 1-level step.
-    sel = np.flatnonzero(on_terrain)
-    l1 = np.clip(top.l1.take(sel), 0.0, 1.0).astype(np.float32)[:, None]
-    l2 = np.clip(top.l2.take(sel), 0.0, 1.0).astype(np.float32)[:, None]
-    corner = mesh.faces.take(pix_face.take(sel), axis=0)  # (p, 3)
-    rgb0 = vert_rgb.take(corner[:, 0], axis=0)
-    shaded[sel] = (
-        rgb0 + l1 * (vert_rgb.take(corner[:, 1], axis=0) - rgb0) + l2 * (vert_rgb.take(corner[:, 2], axis=0) - rgb0)
-    )
+    # Every pixel so (walls' and base's too: finite, then overwritten), not gathered to the
+    # terrain's and scattered back: the same values per terrain pixel.
+    l1 = np.clip(top.l1, 0.0, 1.0).astype(np.float32)[:, None]
+    l2 = np.clip(top.l2, 0.0, 1.0).astype(np.float32)[:, None]
+    corners = mesh.faces.take(pix_face, axis=0).T  # (3, p)
+    rgb0 = vert_rgb.take(corners[0], axis=0)
+    shaded = rgb0 + l1 * (vert_rgb.take(corners[1], axis=0) - rgb0) + l2 * (vert_rgb.take(corners[2], axis=0) - rgb0)
+    # Flat shading where a pixel shows a wall or the base (a few % of the faces).
+    structure = np.flatnonzero(~terrain.take(pix_face))
+    flat = _lambert(face_n.take(pix_face.take(structure), axis=0))[:, None]
+    shaded[structure] = (np.array(_STRUCTURE_RGB, dtype=np.float32) / 255.0) * flat
 
     # Background: a dark slate gradient that keeps the ochre the brightest thing in frame.
     rows = np.linspace(0.0, 1.0, h, dtype=np.float32)[:, None, None]
     top_rgb = np.array([0.11, 0.13, 0.16], dtype=np.float32)
     bottom_rgb = np.array([0.23, 0.25, 0.29], dtype=np.float32)
     background = top_rgb + (bottom_rgb - top_rgb) * rows  # (h, 1, 3)
-    shaded = np.clip(shaded, 0.0, 1.0)
     if ss == 1:
         # Straight to 8 bits: the background converted once per row, each covered pixel once,
         # instead of four passes over a float image (the same float32 operations per pixel).
         image = np.repeat(_to_8bit(background), w, axis=1)  # (h, w, 3): ~3× faster than a broadcast copy
-        image.reshape(-1, 3)[top.node] = _to_8bit(shaded)
+        # Pixels as 3-byte items: one scatter of items, ~2.5× faster than of (k, 3) rows.
+        image.reshape(-1).view("V3")[top.node] = _to_8bit(shaded).reshape(-1).view("V3")
         return image, float(px)
     fine = np.broadcast_to(background, (h, w, 3)).copy()
-    fine.reshape(-1, 3)[top.node] = shaded
+    fine.reshape(-1, 3)[top.node] = np.clip(shaded, 0.0, 1.0)
     return _to_8bit(fine.reshape(height, ss, width, ss, 3).mean(axis=(1, 3))), float(px / ss)
 
 
@@ -203,7 +201,7 @@ def _vertex_normals(faces: IntArray, normals: FloatArray, n_vertices: int) -> Fl
     out = np.column_stack(
         [np.bincount(corners, weights=np.repeat(normals[:, c], 3), minlength=n_vertices) for c in range(3)]
     )
-    unit: FloatArray = out / np.maximum(np.linalg.norm(out, axis=1, keepdims=True), 1e-12)
+    unit: FloatArray = out / np.maximum(row_lengths(out), 1e-12)[:, None]
     return unit
 
 

@@ -72,8 +72,30 @@ def test_z_buffer_is_the_maximum_over_covering_pairs_in_any_chunking(seed: int, 
     np.testing.assert_array_equal(heights.ravel(), want_h)
     np.testing.assert_array_equal(face_index.ravel(), want_face)
     top = raster.top_faces(points, faces, origin, 1.0, shape)
-    np.testing.assert_array_equal(top.node, np.flatnonzero(face_index.ravel() >= 0))
+    np.testing.assert_array_equal(np.sort(top.node), np.flatnonzero(face_index.ravel() >= 0))
     np.testing.assert_array_equal(top.face, face_index.ravel()[top.node])
-    np.testing.assert_array_equal(top.height, heights.ravel()[top.node])
+    np.testing.assert_array_equal(top.l1, weights.reshape(-1, 3)[top.node, 1])
+    np.testing.assert_array_equal(top.l2, weights.reshape(-1, 3)[top.node, 2])
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_top_faces_is_the_z_buffer_at_its_covered_nodes_over_many_box_sizes(seed: int) -> None:
+    from services.worker.pipeline.geometry import raster
+
+    # Thousands of small triangles (every common box size its own broadcast pass) and a few large
+    # ones, flat at one of three heights: some nodes shared, many of those by equal heights.
+    rng = np.random.default_rng(seed)
+    corner = rng.uniform(-1.0, 121.0, size=(3000, 1, 2))
+    small = corner + rng.uniform(-2.5, 2.5, size=(3000, 3, 2))
+    large = rng.uniform(0.0, 12.0, size=(10, 3, 2)) + rng.uniform(0.0, 110.0, size=(10, 1, 2))
+    xy = np.concatenate([small, large]).reshape(-1, 2)
+    level = np.repeat(rng.integers(0, 3, size=xy.shape[0] // 3), 3).astype(float)
+    points = np.column_stack([xy, level])
+    faces = np.arange(points.shape[0]).reshape(-1, 3)
+    origin, shape = np.array([0.0, 0.0]), (120, 121)
+    heights, face_index, weights = rasterize_top(points, faces, origin, 1.0, shape)
+    top = raster.top_faces(points, faces, origin, 1.0, shape)
+    np.testing.assert_array_equal(np.sort(top.node), np.flatnonzero(face_index.ravel() >= 0))
+    np.testing.assert_array_equal(top.face, face_index.ravel()[top.node])
     np.testing.assert_array_equal(top.l1, weights.reshape(-1, 3)[top.node, 1])
     np.testing.assert_array_equal(top.l2, weights.reshape(-1, 3)[top.node, 2])

@@ -32,6 +32,7 @@ __all__ = [
     "face_areas",
     "face_components",
     "largest_component",
+    "row_lengths",
     "signed_volume",
     "terrain_inferred_fraction",
     "triangle_areas",
@@ -101,6 +102,17 @@ def _cross(u: FloatArray, v: FloatArray, out: FloatArray) -> None:
     np.subtract(u[1] * v[2], u[2] * v[1], out=out[0])
     np.subtract(u[2] * v[0], u[0] * v[2], out=out[1])
     np.subtract(u[0] * v[1], u[1] * v[0], out=out[2])
+
+
+def row_lengths(vectors: FloatArray) -> FloatArray:
+    """Euclidean length of each row of an (m, 3) float64 array, (m,) float64.
+
+    ``np.linalg.norm(vectors, axis=1)`` bit for bit (its sum of squares runs x, y, z in that
+    order too), on whole columns instead of a reduction over rows of three: ~3× faster.
+    """
+    x, y, z = vectors[:, 0], vectors[:, 1], vectors[:, 2]
+    lengths: FloatArray = np.sqrt(x * x + y * y + z * z)
+    return lengths
 
 
 def triangle_areas(tri: FloatArray) -> FloatArray:

@@ -30,9 +30,8 @@ _MIN_CLASS = 64
 class TopFaces(NamedTuple):
     """The covered nodes of a z-buffer and the topmost triangle over each (see :func:`top_faces`)."""
 
-    node: IntArray  # (k,) flat node indices (row-major), increasing
+    node: IntArray  # (k,) flat node indices (row-major), each covered node once, in no set order
     face: IntArray  # (k,) index of the topmost triangle over each node
-    height: FloatArray  # (k,) its barycentric height there
     l1: FloatArray  # (k,) the node's barycentric weight of that triangle's second corner
     l2: FloatArray  # (k,) and of its third (the first's is 1 − l1 − l2)
 
@@ -81,11 +80,70 @@ def rasterize_top(
 def top_faces(points: FloatArray, faces: IntArray, origin: FloatArray, cell: float, shape: tuple[int, int]) -> TopFaces:
     """:func:`rasterize_top` at the covered nodes only (a sparse z-buffer, e.g. of a mostly empty image).
 
-    Parameters and grid as :func:`rasterize_top`; the same values at the same nodes.
+    Parameters and grid as :func:`rasterize_top`; the same triangles and weights at the same
+    nodes (the heights are not returned: the preview, its one user, never reads them).
+
+    Notes
+    -----
+    :func:`rasterize_top`'s winner at a node is the last covering pair, in its enumeration order,
+    of the greatest height, and a pair's weights depend on its node and triangle only.  So the
+    pairs are enumerated here in any order and heights compared only at nodes that several
+    pairs share (most of a preview's are covered once), ties going to the triangle enumerated
+    last: the same winners without a height per pair, dense face and weight buffers, or the
+    gathers that would sort the nodes.
     """
-    best, best_face, l1, l2 = _z_buffer(points, faces, origin, cell, shape)
-    node = np.flatnonzero(best_face >= 0)
-    return TopFaces(node, best_face[node], best[node], l1[node], l2[node])
+    ny, nx = shape
+    tri, rows, cols = _triangles(points, faces, origin, cell, shape)
+    if int(np.dot(rows, cols)) > _CHUNK:  # more candidate nodes than one pass may hold: the chunked z-buffer
+        _, best_face, w1, w2 = _z_buffer(points, faces, origin, cell, shape)
+        node = np.flatnonzero(best_face >= 0)
+        return TopFaces(node, best_face[node], w1[node], w2[node])
+    classes, left, size = _box_classes(rows, cols)
+    pieces = [_box_pairs(tri, members, r, c, nx, ordered=False) for r, c, members in classes]
+    pieces += _expanded_pairs(tri, left, rows[left], cols[left], nx)
+    if not pieces:
+        return TopFaces(np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64), np.zeros(0), np.zeros(0))
+    t, node, l1, l2 = (np.concatenate(column) for column in zip(*pieces, strict=True))
+    # The pair written last at each node; int32 halves the grid-sized buffer (pairs < _CHUNK).
+    slot = np.full(ny * nx, -1, dtype=np.int32)
+    pair = np.arange(node.size, dtype=np.int32)
+    slot[node] = pair
+    keep = slot.take(node) == pair
+    lost = np.flatnonzero(~keep)
+    if lost.size:
+        # Shared nodes: all their pairs (the last-written may repeat), the greatest height winning.
+        cand = np.concatenate([lost, slot.take(node.take(lost)).astype(np.int64)])
+        owner = t.take(cand)
+        face = tri.face.take(owner)
+        z = points[:, 2]
+        z0 = z.take(faces[:, 0].take(face))
+        dz1, dz2 = z.take(faces[:, 1].take(face)) - z0, z.take(faces[:, 2].take(face)) - z0
+        # The z-buffer's arithmetic per pair, so the same heights; ties to the triangle enumerated
+        # later: by its box size's place in the enumeration, then by index.
+        height = z0 + l1.take(cand) * dz1 + l2.take(cand) * dz2
+        place = np.full(_SMALL_BOX**2 + 1, len(classes))
+        for k, (r, c, _) in enumerate(classes):
+            place[(r - 1) * _SMALL_BOX + c] = k
+        rank = place.take(size.take(owner) + 1) * rows.size + owner
+        # Each shared node numbered by one of its pairs (the slot is not read again).
+        at = node.take(cand)
+        slot[at] = np.arange(cand.size, dtype=np.int32)
+        keep[cand] = False
+        keep[cand.take(_topmost(slot.take(at), height, rank, cand.size))] = True
+    chosen = np.flatnonzero(keep)
+    return TopFaces(node.take(chosen), tri.face.take(t.take(chosen)), l1.take(chosen), l2.take(chosen))
+
+
+def _topmost(node: IntArray, height: FloatArray, rank: IntArray, n_nodes: int) -> IntArray:
+    """Return the positions of the pairs of greatest ``height`` at each node (< ``n_nodes``), ties to top ``rank``."""
+    best = np.full(n_nodes, -np.inf)
+    _scatter_max(best, node, height)
+    tied = np.flatnonzero(height == best.take(node))
+    at, place = node.take(tied), rank.take(tied)
+    last = np.full(n_nodes, -1, dtype=np.int64)
+    _scatter_max(last, at, place)
+    won: IntArray = tied[place == last.take(at)]
+    return won
 
 
 def _z_buffer(
@@ -154,14 +212,30 @@ def _covering_pairs(
     bounding-box size (rows, columns), size by size, then the rest; within each group triangle
     by triangle (increasing index), each triangle's nodes row by row.
     """
+    nx = shape[1]
+    tri, rows, cols = _triangles(points, faces, origin, cell, shape)
+    classes, left, _ = _box_classes(rows, cols)
+    for r, c, members in classes:
+        step = max(1, _CHUNK // (r * c))
+        for first in range(0, members.size, step):
+            t, node, l1, l2 = _box_pairs(tri, members[first : first + step], r, c, nx)
+            yield tri.face.take(t), node, l1, l2
+    for t, node, l1, l2 in _expanded_pairs(tri, left, rows[left], cols[left], nx):
+        yield tri.face.take(t), node, l1, l2
+
+
+def _triangles(
+    points: FloatArray, faces: IntArray, origin: FloatArray, cell: float, shape: tuple[int, int]
+) -> tuple[_Triangles, IntArray, IntArray]:
+    """Return the terms of the triangles whose bounding box holds a node, and each box's rows and columns (≥ 1)."""
     ny, nx = shape
     # Node units, one coordinate at a time (contiguous gathers; the same operations as on
     # (n, 2) rows, so the same bits).
     x = (points[:, 0] - origin[0]) / cell
     y = (points[:, 1] - origin[1]) / cell
     corners = np.ascontiguousarray(faces.T)
-    x0, x1, x2 = x[corners[0]], x[corners[1]], x[corners[2]]
-    y0, y1, y2 = y[corners[0]], y[corners[1]], y[corners[2]]
+    x0, x1, x2 = x.take(corners[0]), x.take(corners[1]), x.take(corners[2])
+    y0, y1, y2 = y.take(corners[0]), y.take(corners[1]), y.take(corners[2])
     lo_x = np.ceil(np.minimum(np.minimum(x0, x1), x2) - 1e-9).astype(np.int64)
     lo_y = np.ceil(np.minimum(np.minimum(y0, y1), y2) - 1e-9).astype(np.int64)
     hi_x = np.floor(np.maximum(np.maximum(x0, x1), x2) + 1e-9).astype(np.int64)
@@ -173,30 +247,40 @@ def _covering_pairs(
     cols = np.maximum(hi_x - lo_x + 1, 0)
     rows = np.maximum(hi_y - lo_y + 1, 0)
     # Most triangles of a fine mesh on a coarser grid cover no node: drop them before any
-    # per-pair work.
-    active = np.flatnonzero((cols > 0) & (rows > 0))
-    cols, rows = cols[active], rows[active]
+    # per-pair work (a preview's triangles nearly all cover one: kept as they are, no gathers).
+    holds = (cols > 0) & (rows > 0)
+    if holds.all():
+        active = np.arange(holds.size)
+    else:
+        active = np.flatnonzero(holds)
+        cols, rows, lo_x, lo_y = cols.take(active), rows.take(active), lo_x.take(active), lo_y.take(active)
+        x0, x1, x2 = x0.take(active), x1.take(active), x2.take(active)
+        y0, y1, y2 = y0.take(active), y1.take(active), y2.take(active)
     # Per-triangle constants of the barycentric solve; a zero determinant gives NaN weights,
     # which every inside test rejects.
-    ax, ay = x0[active], y0[active]
-    e1x, e1y = x1[active] - ax, y1[active] - ay
-    e2x, e2y = x2[active] - ax, y2[active] - ay
+    e1x, e1y = x1 - x0, y1 - y0
+    e2x, e2y = x2 - x0, y2 - y0
     with np.errstate(divide="ignore", invalid="ignore"):
         det = e1x * e2y - e1y * e2x
         inv = np.where(np.abs(det) > 1e-12, 1.0 / det, np.nan)
-    tri = _Triangles(active, lo_x[active], lo_y[active], ax, ay, e1x, e1y, e2x, e2y, inv)
+    return _Triangles(active, lo_x, lo_y, x0, y0, e1x, e1y, e2x, e2y, inv), rows, cols
+
+
+def _box_classes(rows: IntArray, cols: IntArray) -> tuple[list[tuple[int, int, IntArray]], IntArray, IntArray]:
+    """Return the common small box sizes ``(rows, cols, members)`` in enumeration order, the rest, the size keys.
+
+    A triangle's key: (r − 1) · 4 + c − 1 for an r × c box (both ≤ 4), −1 for a larger box.
+    """
     size = np.where((rows <= _SMALL_BOX) & (cols <= _SMALL_BOX), (rows - 1) * _SMALL_BOX + cols - 1, -1)
     by_size = np.bincount(size[size >= 0], minlength=_SMALL_BOX**2)
-    rest = np.ones(active.size, dtype=bool)
+    rest = np.ones(rows.size, dtype=bool)
+    classes = []
     for key in np.flatnonzero(by_size >= _MIN_CLASS):
         members = np.flatnonzero(size == key)
         rest[members] = False
         r, c = divmod(int(key), _SMALL_BOX)
-        step = max(1, _CHUNK // ((r + 1) * (c + 1)))
-        for first in range(0, members.size, step):
-            yield _box_pairs(tri, members[first : first + step], r + 1, c + 1, nx)
-    left = np.flatnonzero(rest)
-    yield from _expanded_pairs(tri, left, rows[left], cols[left], nx)
+        classes.append((r + 1, c + 1, members))
+    return classes, np.flatnonzero(rest), size
 
 
 class _Triangles(NamedTuple):
@@ -214,11 +298,11 @@ class _Triangles(NamedTuple):
     inv: FloatArray  # 1 / determinant, NaN when degenerate
 
 
-def _barycentric(tri: _Triangles, t: IntArray | slice, px: FloatArray, py: FloatArray) -> tuple[FloatArray, FloatArray]:
+def _barycentric(tri: _Triangles, t: IntArray, px: FloatArray, py: FloatArray) -> tuple[FloatArray, FloatArray]:
     """l1, l2 of nodes at offsets ``px``, ``py`` from the first corners of triangles ``t`` (broadcast)."""
-    k = tri.inv[t]
-    l1 = (px * tri.e2y[t] - py * tri.e2x[t]) * k
-    l2 = (tri.e1x[t] * py - tri.e1y[t] * px) * k
+    k = tri.inv.take(t)
+    l1 = (px * tri.e2y.take(t) - py * tri.e2x.take(t)) * k
+    l2 = (tri.e1x.take(t) * py - tri.e1y.take(t) * px) * k
     return l1, l2
 
 
@@ -228,29 +312,38 @@ def _inside(l1: FloatArray, l2: FloatArray) -> BoolArray:
 
 
 def _box_pairs(
-    tri: _Triangles, t: IntArray, rows: int, cols: int, nx: int
+    tri: _Triangles, t: IntArray, rows: int, cols: int, nx: int, *, ordered: bool = True
 ) -> tuple[IntArray, IntArray, FloatArray, FloatArray]:
-    """Covering pairs of triangles ``t``, whose boxes all have ``rows`` × ``cols`` nodes, by broadcasting.
+    """Covering pairs ``(triangle, node, l1, l2)`` of ``t``, whose boxes all have ``rows`` × ``cols`` nodes.
 
-    Worked as (rows, cols, n) arrays (triangles innermost: long contiguous loops) instead of
-    expanding each triangle's nodes with repeats; the same operations per pair, so the same bits.
+    Triangles as indices into ``tri``.  Worked as (rows, cols, n) arrays (triangles innermost:
+    long contiguous loops) instead of expanding each triangle's nodes with repeats; the same
+    operations per pair, so the same bits.  ``ordered``: triangle by triangle, each one's nodes
+    row by row; else in the arrays' own order (cheaper, for a caller that needs no order).
     """
-    lo_x, lo_y = tri.lo_x[t], tri.lo_y[t]
-    px = ((lo_x + np.arange(cols)[:, None]) - tri.ax[t])[None]  # (1, cols, n)
-    py = ((lo_y + np.arange(rows)[:, None]) - tri.ay[t])[:, None]  # (rows, 1, n)
+    lo_x, lo_y = tri.lo_x.take(t), tri.lo_y.take(t)
+    px = ((lo_x + np.arange(cols)[:, None]) - tri.ax.take(t))[None]  # (1, cols, n)
+    py = ((lo_y + np.arange(rows)[:, None]) - tri.ay.take(t))[:, None]  # (rows, 1, n)
     l1, l2 = _barycentric(tri, t, px, py)
-    # Triangle by triangle, each one's nodes row by row: a transposed view, no copy.
-    which, i, j = np.nonzero(_inside(l1, l2).transpose(2, 0, 1))
-    flat = (i * cols + j) * t.size + which
-    owner = tri.face.take(t.take(which))
-    node = (lo_y.take(which) + i) * nx + lo_x.take(which) + j
-    return owner, node, l1.reshape(-1).take(flat), l2.reshape(-1).take(flat)
+    inside = _inside(l1, l2)
+    if ordered:
+        # Triangle by triangle, each one's nodes row by row: a transposed view, no copy.
+        which, i, j = np.nonzero(inside.transpose(2, 0, 1))
+        box = i * cols + j
+        flat = box * t.size + which
+    else:
+        flat = np.flatnonzero(inside)
+        box, which = np.divmod(flat, t.size)
+    # Node of each box position relative to the box's first node, then of each box's first node.
+    offset = (np.arange(rows)[:, None] * nx + np.arange(cols)).ravel()
+    node = (lo_y * nx + lo_x).take(which) + offset.take(box)
+    return t.take(which), node, l1.reshape(-1).take(flat), l2.reshape(-1).take(flat)
 
 
 def _expanded_pairs(
     tri: _Triangles, t: IntArray, rows: IntArray, cols: IntArray, nx: int
 ) -> Iterator[tuple[IntArray, IntArray, FloatArray, FloatArray]]:
-    """Covering pairs of triangles ``t`` of any box size, by expanding boxes into rows and rows into nodes."""
+    """Covering pairs of triangles ``t`` (indices into ``tri``), any box size: boxes expanded to rows, rows to nodes."""
     for first, stop in _chunks(cols * rows):
         # Two expansions instead of one with a division: triangles into their rows, rows into
         # their nodes (the same pairs in the same order).
@@ -270,7 +363,7 @@ def _expanded_pairs(
         l2 = (e1x_py - tri.e1y[owner] * px) * k
         inside = np.flatnonzero(_inside(l1, l2))
         ii = np.repeat(ii_row, row_cols).take(inside)
-        yield tri.face.take(owner.take(inside)), ii * nx + jj.take(inside), l1.take(inside), l2.take(inside)
+        yield owner.take(inside), ii * nx + jj.take(inside), l1.take(inside), l2.take(inside)
 
 
 def _ramp(counts: IntArray) -> IntArray:
