@@ -13,6 +13,7 @@ from __future__ import annotations
 from typing import Any
 
 from services.worker.pipeline import demfiles, printable, report
+from services.worker.pipeline.export import PrintableFiles
 from services.worker.pipeline.geometry.dem import Dem
 from services.worker.pipeline.resources import StageClock
 from services.worker.pipeline.run import RunContext, _stage
@@ -66,9 +67,8 @@ def print_dem_job(
         )  # fmt: skip
     with _stage(ctx, clock, "export"):
         header = dem_header(dem, options.footprint.value, options.vertical_exaggeration, source)
-        artifacts = demfiles.write_dem_artifacts(
-            ctx.out_dir, dem, printed.mesh, options.formats, header=header, metadata=report.file_metadata(header)
-        )
+        files = PrintableFiles(printed.mesh, options.formats, header, report.file_metadata(header))
+        artifacts = demfiles.write_dem_artifacts(ctx.out_dir, dem, files)
     with _stage(ctx, clock, "metrics"):
         sections = report.measure_dem(dem, options, printed, source)
         sections.update(extra_sections or {})

@@ -16,16 +16,18 @@ the way in and out.
 from __future__ import annotations
 
 import warnings
-from collections.abc import Mapping, Sequence
+from dataclasses import replace
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from services.worker.pipeline.geometry.dem import Dem
 from services.worker.pipeline.types import FloatArray, Mesh
 from shared.errors import DemBandsError, DemError, DemGeoreferenceError, DemNoDataError, DemTooLargeError
-from shared.schemas import OutputFormat
+
+if TYPE_CHECKING:
+    from services.worker.pipeline.export import PrintableFiles
 
 __all__ = [
     "DEM_FILES",
@@ -63,15 +65,7 @@ RAMP_LEGEND = (
 DEM_FILES = ("dem.tif", "uncertainty.ply", "uncertainty.obj")
 
 
-def write_dem_artifacts(
-    out_dir: Path,
-    dem: Dem,
-    printed: Mesh,
-    formats: Sequence[OutputFormat],
-    *,
-    header: Sequence[str],
-    metadata: Mapping[str, str],
-) -> list[str]:
+def write_dem_artifacts(out_dir: Path, dem: Dem, printable: PrintableFiles) -> list[str]:
     """Write a DEM print's files into ``out_dir``: ``dem.tif``, the printable formats, the σ meshes.
 
     Parameters
@@ -79,10 +73,9 @@ def write_dem_artifacts(
     out_dir : Path
     dem : Dem
         The DEM printed (``dem.tif``: height, sigma, sample count, measured flag).
-    printed : Mesh
-        Printable solid, millimetres, with per-vertex ``sigma`` (print mm).
-    formats : sequence of OutputFormat
-    header, metadata : OBJ comment lines and 3MF metadata (the σ summary is added to both).
+    printable : PrintableFiles
+        Its mesh the printable solid, millimetres, with per-vertex ``sigma`` (print mm); the σ
+        summary is added to its header and metadata.
 
     Returns
     -------
@@ -93,10 +86,11 @@ def write_dem_artifacts(
     from services.worker.pipeline.export import write_obj, write_ply_mesh, write_printable_files
 
     write_dem_geotiff(out_dir / "dem.tif", dem)
+    printed = printable.mesh
     summary = sigma_summary(printed)
-    meta = {**metadata, **summary}
-    lines = [*header, "sigma: " + ", ".join(f"{k}={v}" for k, v in summary.items())]
-    written = ["dem.tif", *write_printable_files(out_dir, printed, formats, header=lines, metadata=meta)]
+    lines = [*printable.header, "sigma: " + ", ".join(f"{k}={v}" for k, v in summary.items())]
+    summarised = replace(printable, header=lines, metadata={**printable.metadata, **summary})
+    written = ["dem.tif", *write_printable_files(out_dir, summarised)]
     ramp = sigma_colors(printed.sigma)
     write_ply_mesh(out_dir / "uncertainty.ply", printed, colors=ramp)
     write_obj(out_dir / "uncertainty.obj", printed, header_lines=[*lines, RAMP_LEGEND], colors=ramp)

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import zipfile
 from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
 from html import escape
 from pathlib import Path
 from typing import Any
@@ -28,6 +29,7 @@ __all__ = [
     "INFERRED_RGB",
     "OBSERVED_RGB",
     "PLINTH_RGB",
+    "PrintableFiles",
     "load_mesh",
     "vertex_colors",
     "write_3mf",
@@ -85,17 +87,28 @@ _ZIP_DATE = (2026, 1, 1, 0, 0, 0)
 JOB_ARRAYS = ("disparity.npy", "disparity.png", "depth.npy", "visible_points.ply", "completed.ply")
 
 
+@dataclass(frozen=True)
+class PrintableFiles:
+    """What a job writes as ``printable.<ext>``: the solid, the formats, and the files' provenance.
+
+    Both job kinds hand one to their writer (:func:`write_job_artifacts`,
+    :func:`~services.worker.pipeline.demfiles.write_dem_artifacts`), which writes it with
+    :func:`write_printable_files`.
+    """
+
+    mesh: Mesh  # printable solid, millimetres
+    formats: Sequence[OutputFormat]
+    header: Sequence[str]  # OBJ comment lines
+    metadata: Mapping[str, str]  # 3MF metadata
+
+
 def write_job_artifacts(
     out_dir: Path,
     disparity: np.ndarray,
     depth: np.ndarray,
     visible_points: FloatArray,
     completed: Mesh,
-    printed: Mesh,
-    formats: Sequence[OutputFormat],
-    *,
-    header: Sequence[str],
-    metadata: Mapping[str, str],
+    printable: PrintableFiles,
 ) -> list[str]:
     """Write a job's maps, clouds and printable files into ``out_dir``; return the names written.
 
@@ -106,33 +119,20 @@ def write_job_artifacts(
     visible_points : (n, 3) float64, metres
     completed : Mesh
         Completed surface, camera metres.
-    printed : Mesh
-        Printable solid, millimetres.
-    formats : sequence of OutputFormat
-        Printable formats to write (``printable.<ext>``).
-    header, metadata : OBJ comment lines and 3MF metadata.
+    printable : PrintableFiles
+        Written as ``printable.<ext>``.
     """
     np.save(out_dir / "disparity.npy", np.asarray(disparity, dtype=np.float32))
     write_disparity_png(out_dir / "disparity.png", disparity)
     np.save(out_dir / "depth.npy", np.asarray(depth, dtype=np.float32))
     write_ply_points(out_dir / "visible_points.ply", visible_points)
     write_ply_mesh(out_dir / "completed.ply", completed)
-    return [*JOB_ARRAYS, *write_printable_files(out_dir, printed, formats, header=header, metadata=metadata)]
+    return [*JOB_ARRAYS, *write_printable_files(out_dir, printable)]
 
 
-def write_printable_files(
-    out_dir: Path, printed: Mesh, formats: Sequence[OutputFormat], *, header: Sequence[str], metadata: Mapping[str, str]
-) -> list[str]:
-    """Write ``printable.<ext>`` for each format into ``out_dir``; return the names written.
-
-    Parameters
-    ----------
-    out_dir : Path
-    printed : Mesh
-        Printable solid, millimetres.
-    formats : sequence of OutputFormat
-    header, metadata : OBJ comment lines and 3MF metadata.
-    """
+def write_printable_files(out_dir: Path, printable: PrintableFiles) -> list[str]:
+    """Write ``printable.<ext>`` for each of ``printable.formats`` into ``out_dir``; return the names written."""
+    printed, formats = printable.mesh, printable.formats
     written = []
     # OBJ and 3MF write the same coordinates and vertex indices: their digits are computed once.
     text = mesh_text(printed) if {OutputFormat.obj, OutputFormat.threemf} <= set(formats) else None
@@ -141,9 +141,9 @@ def write_printable_files(
         if fmt is OutputFormat.stl:
             write_stl(path, printed)
         elif fmt is OutputFormat.obj:
-            write_obj(path, printed, header_lines=header, text=text)
+            write_obj(path, printed, header_lines=printable.header, text=text)
         else:
-            write_3mf(path, printed, metadata=metadata, text=text)
+            write_3mf(path, printed, metadata=printable.metadata, text=text)
         written.append(path.name)
     return written
 
@@ -214,9 +214,11 @@ def write_stl(path: str | Path, mesh: Mesh) -> None:
     mesh : Mesh
         ``faces`` (m, 3) int64 with m ≥ 1.
     """
+    from services.worker.pipeline.geometry.mesh import row_lengths
+
     _require_faces(mesh)
     normals = mesh.face_normals
-    length = np.linalg.norm(normals, axis=1, keepdims=True)
+    length = row_lengths(normals)[:, None]
     normals = np.divide(normals, length, out=np.zeros_like(normals), where=length > 0)
     record = np.dtype([("normal", "<f4", 3), ("tri", "<f4", (3, 3)), ("attr", "<u2")])
     data = np.empty(mesh.n_faces, dtype=record)
@@ -307,7 +309,9 @@ def write_3mf(
         # html.escape, not xml.sax.saxutils (whose import pulls in urllib.request, ~10 ms of every
         # cold start): the same entities for text, and names are XML names, free of quotes.
         meta_xml.append(f'<metadata name="{escape(name)}">{escape(str(value), quote=False)}</metadata>')
-    material = np.asarray(~mesh.observed[mesh.faces].all(axis=1), dtype=np.int64)
+    corner_observed = mesh.observed.take(mesh.faces)
+    # Column by column: ~3× faster than a reduction over rows of three.
+    material = (~(corner_observed[:, 0] & corner_observed[:, 1] & corner_observed[:, 2])).astype(np.int64)
     observed_hex = "#{:02X}{:02X}{:02X}FF".format(*OBSERVED_RGB)
     inferred_hex = "#{:02X}{:02X}{:02X}FF".format(*INFERRED_RGB)
     plinth_base = ""
@@ -389,8 +393,8 @@ def write_ply_mesh(path: str | Path, mesh: Mesh, *, colors: np.ndarray | None = 
     )
     with open(path, "wb") as fh:
         fh.write(header.encode("ascii"))
-        fh.write(vdata.tobytes())
-        fh.write(fdata.tobytes())
+        fh.write(vdata.data)  # the arrays' own buffers, no bytes copies
+        fh.write(fdata.data)
 
 
 def write_ply_points(path: str | Path, points: FloatArray) -> None:
@@ -409,7 +413,7 @@ def write_ply_points(path: str | Path, points: FloatArray) -> None:
     )
     with open(path, "wb") as fh:
         fh.write(header.encode("ascii"))
-        fh.write(np.ascontiguousarray(points, dtype="<f4").tobytes())
+        fh.write(np.ascontiguousarray(points, dtype="<f4").data)
 
 
 def load_mesh(path: str | Path) -> Mesh:

@@ -173,9 +173,9 @@ def reconstruct(job: RunInput, ctx: RunContext) -> MetricsReport:
         )  # fmt: skip
     with _stage(ctx, clock, "export"):
         header = report.provenance_lines(job.source, options)
+        files = export.PrintableFiles(printed.mesh, options.formats, header, report.file_metadata(header))
         artifacts = export.write_job_artifacts(
-            ctx.out_dir, match.disparity, depth, completed.visible_points, completed.mesh, printed.mesh,
-            options.formats, header=header, metadata=report.file_metadata(header),
+            ctx.out_dir, match.disparity, depth, completed.visible_points, completed.mesh, files
         )  # fmt: skip
     with _stage(ctx, clock, "metrics"):
         stages = report.StageOutputs(
