@@ -11,6 +11,7 @@ from __future__ import annotations
 import zipfile
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
+from functools import lru_cache
 from html import escape
 from pathlib import Path
 from typing import Any
@@ -169,20 +170,36 @@ def colorize_disparity(disparity: npt.NDArray[np.floating]) -> npt.NDArray[np.ui
         RGB, turbo colour map stretched over the 1st–99th percentile of valid disparities
         (near = red); invalid pixels black.
     """
-    import cv2
-
     check_shape(disparity, ("H", "W"), "disparity")
     with np.errstate(invalid="ignore"):
         valid = np.isfinite(disparity) & (disparity > 0)
     if not valid.any():
         return np.zeros((*disparity.shape, 3), dtype=np.uint8)
     lo, hi = np.percentile(disparity[valid], [1.0, 99.0])
-    scaled = np.clip((np.where(valid, disparity, lo) - lo) / max(hi - lo, 1e-6), 0.0, 1.0)
-    bgr = cv2.applyColorMap(np.rint(scaled * 255.0).astype(np.uint8), cv2.COLORMAP_TURBO)
-    # Whole-image channel swap, then invalid pixels zeroed: ~4× faster than two boolean gathers.
-    rgb: npt.NDArray[np.uint8] = cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
-    np.multiply(rgb, valid[..., None], out=rgb)
+    # (where(valid, d, lo) − lo) / span, clipped to [0, 1], · 255, rounded: in place, one buffer
+    # instead of five (each a fresh image-sized allocation), the same float64 operations.
+    scaled = np.where(valid, disparity, lo).astype(np.float64, copy=False)
+    scaled -= lo
+    scaled /= max(hi - lo, 1e-6)
+    np.clip(scaled, 0.0, 1.0, out=scaled)
+    scaled *= 255.0
+    level = np.rint(scaled, out=scaled).astype(np.uint16)
+    level[~valid] = 256  # the table's black entry
+    # One gather of 3-byte pixels from the colour table (OpenCV's turbo LUT, in RGB, black
+    # appended): ~2× faster than applyColorMap, a BGR→RGB swap and zeroing the invalid pixels.
+    rgb: npt.NDArray[np.uint8] = _turbo_rgb().take(level).view(np.uint8).reshape(*disparity.shape, 3)
     return rgb
+
+
+@lru_cache(maxsize=1)
+def _turbo_rgb() -> np.ndarray:
+    """OpenCV's turbo colour map as 257 three-byte RGB items, levels 0..255 then black: (257,) void24."""
+    import cv2
+
+    table = np.zeros((257, 3), dtype=np.uint8)
+    turbo = cv2.applyColorMap(np.arange(256, dtype=np.uint8).reshape(1, 256), cv2.COLORMAP_TURBO)
+    table[:256] = cv2.cvtColor(turbo, cv2.COLOR_BGR2RGB).reshape(256, 3)
+    return table.reshape(-1).view("V3")
 
 
 def write_disparity_png(path: str | Path, disparity: npt.NDArray[np.floating]) -> None:

@@ -164,8 +164,15 @@ def _render(mesh: Mesh, width: int, height: int) -> tuple[npt.NDArray[np.uint8],
     l1 = np.clip(top.l1, 0.0, 1.0).astype(np.float32)[:, None]
     l2 = np.clip(top.l2, 0.0, 1.0).astype(np.float32)[:, None]
     corners = mesh.faces.take(pix_face, axis=0).T  # (3, p)
-    rgb0 = vert_rgb.take(corners[0], axis=0)
-    shaded = rgb0 + l1 * (vert_rgb.take(corners[1], axis=0) - rgb0) + l2 * (vert_rgb.take(corners[2], axis=0) - rgb0)
+    # rgb0 + l1 · (rgb1 − rgb0) + l2 · (rgb2 − rgb0), in place in the gathered corner colours
+    # (no fresh pixel-sized temporaries), the same float32 operations in the same order.
+    shaded, edge1, edge2 = (vert_rgb.take(c, axis=0) for c in corners)
+    edge1 -= shaded
+    edge1 *= l1
+    edge2 -= shaded
+    edge2 *= l2
+    shaded += edge1
+    shaded += edge2
     # Flat shading where a pixel shows a wall or the base (a few % of the faces).
     structure = np.flatnonzero(~terrain.take(pix_face))
     flat = _lambert(face_n.take(pix_face.take(structure), axis=0))[:, None]
@@ -181,16 +188,17 @@ def _render(mesh: Mesh, width: int, height: int) -> tuple[npt.NDArray[np.uint8],
         # instead of four passes over a float image (the same float32 operations per pixel).
         image = np.repeat(_to_8bit(background), w, axis=1)  # (h, w, 3): ~3× faster than a broadcast copy
         # Pixels as 3-byte items: one scatter of items, ~2.5× faster than of (k, 3) rows.
-        image.reshape(-1).view("V3")[top.node] = _to_8bit(shaded).reshape(-1).view("V3")
+        image.reshape(-1).view("V3")[top.node] = _to_8bit(shaded, in_place=True).reshape(-1).view("V3")
         return image, float(px)
     fine = np.broadcast_to(background, (h, w, 3)).copy()
     fine.reshape(-1, 3)[top.node] = np.clip(shaded, 0.0, 1.0)
     return _to_8bit(fine.reshape(height, ss, width, ss, 3).mean(axis=(1, 3))), float(px / ss)
 
 
-def _to_8bit(rgb: npt.NDArray[np.float32]) -> npt.NDArray[np.uint8]:
-    """rint(clip(rgb, 0, 1) · 255) as uint8, in float32."""
-    scaled = np.clip(rgb, 0.0, 1.0) * np.float32(255.0)
+def _to_8bit(rgb: npt.NDArray[np.float32], *, in_place: bool = False) -> npt.NDArray[np.uint8]:
+    """rint(clip(rgb, 0, 1) · 255) as uint8, in float32 (``in_place``: in ``rgb``'s own buffer)."""
+    scaled = np.clip(rgb, 0.0, 1.0, out=rgb if in_place else None)
+    scaled *= np.float32(255.0)
     out: npt.NDArray[np.uint8] = np.rint(scaled, out=scaled).astype(np.uint8)
     return out
 

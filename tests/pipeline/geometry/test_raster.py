@@ -79,7 +79,8 @@ def test_z_buffer_is_the_maximum_over_covering_pairs_in_any_chunking(seed: int, 
 
 
 @pytest.mark.parametrize("seed", range(3))
-def test_top_faces_is_the_z_buffer_at_its_covered_nodes_over_many_box_sizes(seed: int) -> None:
+@pytest.mark.parametrize("cell", [1.0, 2.5])  # 2.5: most boxes hold no node (dropped before any pair)
+def test_top_faces_is_the_z_buffer_at_its_covered_nodes_over_many_box_sizes(seed: int, cell: float) -> None:
     from services.worker.pipeline.geometry import raster
 
     # Thousands of small triangles (every common box size its own broadcast pass) and a few large
@@ -92,9 +93,9 @@ def test_top_faces_is_the_z_buffer_at_its_covered_nodes_over_many_box_sizes(seed
     level = np.repeat(rng.integers(0, 3, size=xy.shape[0] // 3), 3).astype(float)
     points = np.column_stack([xy, level])
     faces = np.arange(points.shape[0]).reshape(-1, 3)
-    origin, shape = np.array([0.0, 0.0]), (120, 121)
-    heights, face_index, weights = rasterize_top(points, faces, origin, 1.0, shape)
-    top = raster.top_faces(points, faces, origin, 1.0, shape)
+    origin, shape = np.array([0.0, 0.0]), (round(120 / cell), round(121 / cell))
+    heights, face_index, weights = rasterize_top(points, faces, origin, cell, shape)
+    top = raster.top_faces(points, faces, origin, cell, shape)
     np.testing.assert_array_equal(np.sort(top.node), np.flatnonzero(face_index.ravel() >= 0))
     np.testing.assert_array_equal(top.face, face_index.ravel()[top.node])
     np.testing.assert_array_equal(top.l1, weights.reshape(-1, 3)[top.node, 1])

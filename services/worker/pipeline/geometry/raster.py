@@ -227,7 +227,10 @@ def _covering_pairs(
 def _triangles(
     points: FloatArray, faces: IntArray, origin: FloatArray, cell: float, shape: tuple[int, int]
 ) -> tuple[_Triangles, IntArray, IntArray]:
-    """Return the terms of the triangles whose bounding box holds a node, and each box's rows and columns (≥ 1)."""
+    """Return the terms of the triangles whose bounding box may hold a node, each box's rows and columns.
+
+    Those of a box that holds none (kept where they are few) have 0 rows.
+    """
     ny, nx = shape
     # Node units, one coordinate at a time (contiguous gathers; the same operations as on
     # (n, 2) rows, so the same bits).
@@ -247,10 +250,12 @@ def _triangles(
     cols = np.maximum(hi_x - lo_x + 1, 0)
     rows = np.maximum(hi_y - lo_y + 1, 0)
     # Most triangles of a fine mesh on a coarser grid cover no node: drop them before any
-    # per-pair work (a preview's triangles nearly all cover one: kept as they are, no gathers).
+    # per-pair work.  Where nearly all hold one (a preview's), all are kept, without the ten
+    # gathers, the empty boxes given no rows (so no size class, no nodes).
     holds = (cols > 0) & (rows > 0)
-    if holds.all():
+    if 8 * int(np.count_nonzero(holds)) >= 7 * holds.size:
         active = np.arange(holds.size)
+        rows[~holds] = 0
     else:
         active = np.flatnonzero(holds)
         cols, rows, lo_x, lo_y = cols.take(active), rows.take(active), lo_x.take(active), lo_y.take(active)
@@ -269,11 +274,13 @@ def _triangles(
 def _box_classes(rows: IntArray, cols: IntArray) -> tuple[list[tuple[int, int, IntArray]], IntArray, IntArray]:
     """Return the common small box sizes ``(rows, cols, members)`` in enumeration order, the rest, the size keys.
 
-    A triangle's key: (r − 1) · 4 + c − 1 for an r × c box (both ≤ 4), −1 for a larger box.
+    A triangle's key: (r − 1) · 4 + c − 1 for an r × c box (both ≤ 4), −1 for a larger or empty
+    box; the rest leaves out the empty boxes (no rows).
     """
-    size = np.where((rows <= _SMALL_BOX) & (cols <= _SMALL_BOX), (rows - 1) * _SMALL_BOX + cols - 1, -1)
+    holds = rows > 0
+    size = np.where(holds & (rows <= _SMALL_BOX) & (cols <= _SMALL_BOX), (rows - 1) * _SMALL_BOX + cols - 1, -1)
     by_size = np.bincount(size[size >= 0], minlength=_SMALL_BOX**2)
-    rest = np.ones(rows.size, dtype=bool)
+    rest = holds
     classes = []
     for key in np.flatnonzero(by_size >= _MIN_CLASS):
         members = np.flatnonzero(size == key)
