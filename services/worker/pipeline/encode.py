@@ -20,7 +20,7 @@ from services.worker.pipeline.checks import check_shape
 from services.worker.pipeline.types import Mesh
 from shared.errors import InputError
 
-__all__ = ["Digits", "MeshText", "mesh_text", "text_table", "write_png"]
+__all__ = ["Digits", "MeshText", "mesh_text", "palette_digits", "text_table", "write_png"]
 
 
 def write_png(path: str | Path, rgb: npt.NDArray[np.uint8]) -> None:
@@ -61,9 +61,9 @@ class MeshText:
     coords: list[Digits]  # x, y, z
     numbers: Digits  # (w, n + 1): the digits of 0 .. n for a mesh of n vertices
 
-    def indices(self, values: np.ndarray) -> Digits:
-        """Return the digits of integers in 0 .. n: columns of the table, not a pass per digit place."""
-        digits: Digits = self.numbers.take(values, axis=1)
+    def indices(self, values: np.ndarray, *, plus: int = 0) -> Digits:
+        """Return the digits of integers ``values + plus`` in 0 .. n: table columns, not a pass per digit place."""
+        digits: Digits = self.numbers[:, plus:].take(values, axis=1)
         return digits
 
 
@@ -71,6 +71,16 @@ def mesh_text(mesh: Mesh) -> MeshText:
     """Return the digits of a mesh's coordinates (to 5 decimals) and of 0 .. n_vertices."""
     v = mesh.vertices
     return MeshText([_number_ascii(v[:, k], 5) for k in range(3)], _number_ascii(np.arange(mesh.n_vertices + 1), 0))
+
+
+def palette_digits(palette: np.ndarray, index: np.ndarray, decimals: int) -> Digits:
+    """Return the digits of ``palette[index]`` (as :func:`text_table` writes them), computed on the palette only.
+
+    For a column of a few distinct values (colours).  Padded to the widest palette entry, which
+    :func:`text_table` drops with the rest of the padding: the same text as the column's own.
+    """
+    digits: Digits = _number_ascii(np.asarray(palette), decimals).take(index, axis=1)
+    return digits
 
 
 def text_table(parts: Sequence[str], columns: Sequence[tuple[np.ndarray, int] | Digits]) -> bytes:

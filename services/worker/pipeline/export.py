@@ -20,7 +20,7 @@ import numpy as np
 import numpy.typing as npt
 
 from services.worker.pipeline.checks import check_shape
-from services.worker.pipeline.encode import MeshText, mesh_text, text_table, write_png
+from services.worker.pipeline.encode import Digits, MeshText, mesh_text, palette_digits, text_table, write_png
 from services.worker.pipeline.types import FloatArray, Mesh
 from shared.errors import DegenerateGeometryError, InputError
 from shared.schemas import OutputFormat
@@ -273,9 +273,19 @@ def write_obj(
         The mesh's digits, when already computed (:func:`write_printable_files` shares them
         with the 3MF).
     """
-    rgb = (vertex_colors(mesh) if colors is None else np.asarray(colors)) / 255.0
     text = mesh_text(mesh) if text is None else text
     x, y, z = text.coords
+    rgb: list[tuple[np.ndarray, int] | Digits]
+    if colors is None:
+        # Three colours: their digits computed once each and gathered per vertex (the same text).
+        palette = np.array([INFERRED_RGB, OBSERVED_RGB, PLINTH_RGB]) / 255.0
+        kind = mesh.observed.astype(np.intp)  # 0 inferred, 1 observed, 2 plinth: palette rows
+        if mesh.plinth is not None:
+            kind[mesh.plinth] = 2
+        rgb = [palette_digits(palette[:, c], kind, 4) for c in range(3)]
+    else:
+        levels = np.asarray(colors) / 255.0
+        rgb = [(levels[:, c], 4) for c in range(3)]
     lines = [f"# {part}".rstrip() for line in header_lines for part in str(line).splitlines() or [""]]
     lines.append(
         f"# vertices {mesh.n_vertices}, faces {mesh.n_faces}; colour: observed "
@@ -283,17 +293,13 @@ def write_obj(
     )
     with open(path, "wb") as fh:
         fh.write(("\n".join(lines) + "\n").encode("utf-8"))
-        fh.write(
-            text_table(
-                ["v ", " ", " ", " ", " ", " ", "\n"],
-                [x, y, z, (rgb[:, 0], 4), (rgb[:, 1], 4), (rgb[:, 2], 4)],
-            )
-        )
+        fh.write(text_table(["v ", " ", " ", " ", " ", " ", "\n"], [x, y, z, *rgb]))
         if mesh.n_faces:
-            f = mesh.faces + 1
+            f = mesh.faces  # written 1-based
             fh.write(
                 text_table(
-                    ["f ", " ", " ", "\n"], [text.indices(f[:, 0]), text.indices(f[:, 1]), text.indices(f[:, 2])]
+                    ["f ", " ", " ", "\n"],
+                    [text.indices(f[:, 0], plus=1), text.indices(f[:, 1], plus=1), text.indices(f[:, 2], plus=1)],
                 )
             )
 
