@@ -104,7 +104,7 @@ def _cross(u: FloatArray, v: FloatArray, out: FloatArray) -> None:
     np.subtract(u[0] * v[1], u[1] * v[0], out=out[2])
 
 
-def row_lengths(vectors: FloatArray) -> FloatArray:
+def row_lengths(vectors: np.ndarray) -> FloatArray:
     """Euclidean length of each row of an (m, 3) float64 array, (m,) float64.
 
     ``np.linalg.norm(vectors, axis=1)`` bit for bit (its sum of squares runs x, y, z in that

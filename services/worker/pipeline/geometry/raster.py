@@ -134,7 +134,7 @@ def top_faces(points: FloatArray, faces: IntArray, origin: FloatArray, cell: flo
     return TopFaces(node.take(chosen), tri.face.take(t.take(chosen)), l1.take(chosen), l2.take(chosen))
 
 
-def _topmost(node: IntArray, height: FloatArray, rank: IntArray, n_nodes: int) -> IntArray:
+def _topmost(node: np.ndarray, height: FloatArray, rank: IntArray, n_nodes: int) -> IntArray:
     """Return the positions of the pairs of greatest ``height`` at each node (< ``n_nodes``), ties to top ``rank``."""
     best = np.full(n_nodes, -np.inf)
     _scatter_max(best, node, height)
@@ -172,8 +172,8 @@ def _z_buffer(
     return best, best_face, w1, w2
 
 
-def _scatter_max(best: FloatArray, index: IntArray, values: FloatArray) -> None:
-    """``np.maximum.at(best, index, values)`` for finite values, by rounds of plain assignment.
+def _scatter_max(best: np.ndarray, index: np.ndarray, values: np.ndarray) -> None:
+    """``np.maximum.at(best, index, values)`` for finite values (floats or integers), by rounds of plain assignment.
 
     Each round writes the candidates still above their node's maximum; one of the writes to a
     node lands, so its maximum rises and the candidates left are above it.  A node covered k
