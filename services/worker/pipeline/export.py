@@ -51,6 +51,8 @@ OBSERVED_RGB = (193, 104, 62)
 INFERRED_RGB = (112, 128, 150)
 #: Plinth joining several measured pieces (structure, neither terrain class): the walls' warm grey.
 PLINTH_RGB = (150, 146, 140)
+#: The vertex colours by kind (:func:`_colour_kind`).
+_PALETTE = (INFERRED_RGB, OBSERVED_RGB, PLINTH_RGB)
 
 #: 3MF metadata names the core specification defines; others go in the marsprint namespace.
 _3MF_METADATA = {
@@ -216,10 +218,16 @@ def vertex_colors(mesh: Mesh) -> np.ndarray:
         :data:`OBSERVED_RGB` where observed, :data:`INFERRED_RGB` elsewhere, :data:`PLINTH_RGB`
         on a plinth (``mesh.plinth``).
     """
-    rgb = np.where(mesh.observed[:, None], np.array(OBSERVED_RGB), np.array(INFERRED_RGB)).astype(np.uint8)
-    if mesh.plinth is not None:
-        rgb[mesh.plinth] = PLINTH_RGB
+    rgb: np.ndarray = np.array(_PALETTE, dtype=np.uint8).take(_colour_kind(mesh), axis=0)
     return rgb
+
+
+def _colour_kind(mesh: Mesh) -> npt.NDArray[np.intp]:
+    """Each vertex's row of :data:`_PALETTE`: 0 inferred, 1 observed, 2 plinth; (n,) intp."""
+    kind = mesh.observed.astype(np.intp)
+    if mesh.plinth is not None:
+        kind[mesh.plinth] = 2
+    return kind
 
 
 def write_stl(path: str | Path, mesh: Mesh) -> None:
@@ -278,10 +286,7 @@ def write_obj(
     rgb: list[tuple[np.ndarray, int] | Digits]
     if colors is None:
         # Three colours: their digits computed once each and gathered per vertex (the same text).
-        palette = np.array([INFERRED_RGB, OBSERVED_RGB, PLINTH_RGB]) / 255.0
-        kind = mesh.observed.astype(np.intp)  # 0 inferred, 1 observed, 2 plinth: palette rows
-        if mesh.plinth is not None:
-            kind[mesh.plinth] = 2
+        palette, kind = np.array(_PALETTE) / 255.0, _colour_kind(mesh)
         rgb = [palette_digits(palette[:, c], kind, 4) for c in range(3)]
     else:
         levels = np.asarray(colors) / 255.0
