@@ -150,7 +150,7 @@ def _render(mesh: Mesh, width: int, height: int) -> tuple[npt.NDArray[np.uint8],
     # Row gathers by take along axis 0: the same rows, ~2.5× faster than fancy indexing.
     top = top_faces(screen, mesh.faces.take(front, axis=0), np.zeros(2), 1.0, (h, w))  # covered pixels only
     terrain = face_n[:, 2] > 1e-9
-    vert_n = _vertex_normals(mesh.faces[terrain], face_n[terrain], mesh.n_vertices)
+    vert_n = _vertex_normals(mesh.faces, face_n, mesh.n_vertices, terrain)
 
     # Gouraud shading: light and tint per vertex on the terrain (its 0.4 mm grid is a few
     # pixels per cell, indistinguishable from per-pixel normals), flat per face elsewhere.
@@ -203,11 +203,17 @@ def _to_8bit(rgb: npt.NDArray[np.float32], *, in_place: bool = False) -> npt.NDA
     return out
 
 
-def _vertex_normals(faces: IntArray, normals: FloatArray, n_vertices: int) -> FloatArray:
-    # Sum of incident face normals per vertex; bincount is ~10× faster than np.add.at.
+def _vertex_normals(faces: IntArray, normals: FloatArray, n_vertices: int, counted: BoolArray) -> FloatArray:
+    """Return the unit sums of the ``counted`` faces' normals at each vertex, (n, 3) float64 (0 where none)."""
+    # bincount is ~10× faster than np.add.at.  The faces left out add exact zeros in place of
+    # their normals (the same sums as over the counted faces alone: bincount's running sums
+    # start at +0 and never turn −0) instead of two gathers of the counted faces and normals.
     corners = faces.ravel()
     out = np.column_stack(
-        [np.bincount(corners, weights=np.repeat(normals[:, c], 3), minlength=n_vertices) for c in range(3)]
+        [
+            np.bincount(corners, weights=np.repeat(np.where(counted, normals[:, c], 0.0), 3), minlength=n_vertices)
+            for c in range(3)
+        ]
     )
     unit: FloatArray = out / np.maximum(row_lengths(out), 1e-12)[:, None]
     return unit
