@@ -10,6 +10,8 @@ from __future__ import annotations
 
 import zipfile
 from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from functools import lru_cache
 from html import escape
 from pathlib import Path
 from typing import Any
@@ -18,7 +20,7 @@ import numpy as np
 import numpy.typing as npt
 
 from services.worker.pipeline.checks import check_shape
-from services.worker.pipeline.encode import MeshText, mesh_text, text_table, write_png
+from services.worker.pipeline.encode import Digits, MeshText, mesh_text, palette_digits, text_table, write_png
 from services.worker.pipeline.types import FloatArray, Mesh
 from shared.errors import DegenerateGeometryError, InputError
 from shared.schemas import OutputFormat
@@ -28,6 +30,7 @@ __all__ = [
     "INFERRED_RGB",
     "OBSERVED_RGB",
     "PLINTH_RGB",
+    "PrintableFiles",
     "load_mesh",
     "vertex_colors",
     "write_3mf",
@@ -48,6 +51,8 @@ OBSERVED_RGB = (193, 104, 62)
 INFERRED_RGB = (112, 128, 150)
 #: Plinth joining several measured pieces (structure, neither terrain class): the walls' warm grey.
 PLINTH_RGB = (150, 146, 140)
+#: The vertex colours by kind (:func:`_colour_kind`).
+_PALETTE = (INFERRED_RGB, OBSERVED_RGB, PLINTH_RGB)
 
 #: 3MF metadata names the core specification defines; others go in the marsprint namespace.
 _3MF_METADATA = {
@@ -85,17 +90,28 @@ _ZIP_DATE = (2026, 1, 1, 0, 0, 0)
 JOB_ARRAYS = ("disparity.npy", "disparity.png", "depth.npy", "visible_points.ply", "completed.ply")
 
 
+@dataclass(frozen=True)
+class PrintableFiles:
+    """What a job writes as ``printable.<ext>``: the solid, the formats, and the files' provenance.
+
+    Both job kinds hand one to their writer (:func:`write_job_artifacts`,
+    :func:`~services.worker.pipeline.demfiles.write_dem_artifacts`), which writes it with
+    :func:`write_printable_files`.
+    """
+
+    mesh: Mesh  # printable solid, millimetres
+    formats: Sequence[OutputFormat]
+    header: Sequence[str]  # OBJ comment lines
+    metadata: Mapping[str, str]  # 3MF metadata
+
+
 def write_job_artifacts(
     out_dir: Path,
     disparity: np.ndarray,
     depth: np.ndarray,
     visible_points: FloatArray,
     completed: Mesh,
-    printed: Mesh,
-    formats: Sequence[OutputFormat],
-    *,
-    header: Sequence[str],
-    metadata: Mapping[str, str],
+    printable: PrintableFiles,
 ) -> list[str]:
     """Write a job's maps, clouds and printable files into ``out_dir``; return the names written.
 
@@ -106,33 +122,20 @@ def write_job_artifacts(
     visible_points : (n, 3) float64, metres
     completed : Mesh
         Completed surface, camera metres.
-    printed : Mesh
-        Printable solid, millimetres.
-    formats : sequence of OutputFormat
-        Printable formats to write (``printable.<ext>``).
-    header, metadata : OBJ comment lines and 3MF metadata.
+    printable : PrintableFiles
+        Written as ``printable.<ext>``.
     """
     np.save(out_dir / "disparity.npy", np.asarray(disparity, dtype=np.float32))
     write_disparity_png(out_dir / "disparity.png", disparity)
     np.save(out_dir / "depth.npy", np.asarray(depth, dtype=np.float32))
     write_ply_points(out_dir / "visible_points.ply", visible_points)
     write_ply_mesh(out_dir / "completed.ply", completed)
-    return [*JOB_ARRAYS, *write_printable_files(out_dir, printed, formats, header=header, metadata=metadata)]
+    return [*JOB_ARRAYS, *write_printable_files(out_dir, printable)]
 
 
-def write_printable_files(
-    out_dir: Path, printed: Mesh, formats: Sequence[OutputFormat], *, header: Sequence[str], metadata: Mapping[str, str]
-) -> list[str]:
-    """Write ``printable.<ext>`` for each format into ``out_dir``; return the names written.
-
-    Parameters
-    ----------
-    out_dir : Path
-    printed : Mesh
-        Printable solid, millimetres.
-    formats : sequence of OutputFormat
-    header, metadata : OBJ comment lines and 3MF metadata.
-    """
+def write_printable_files(out_dir: Path, printable: PrintableFiles) -> list[str]:
+    """Write ``printable.<ext>`` for each of ``printable.formats`` into ``out_dir``; return the names written."""
+    printed, formats = printable.mesh, printable.formats
     written = []
     # OBJ and 3MF write the same coordinates and vertex indices: their digits are computed once.
     text = mesh_text(printed) if {OutputFormat.obj, OutputFormat.threemf} <= set(formats) else None
@@ -141,9 +144,9 @@ def write_printable_files(
         if fmt is OutputFormat.stl:
             write_stl(path, printed)
         elif fmt is OutputFormat.obj:
-            write_obj(path, printed, header_lines=header, text=text)
+            write_obj(path, printed, header_lines=printable.header, text=text)
         else:
-            write_3mf(path, printed, metadata=metadata, text=text)
+            write_3mf(path, printed, metadata=printable.metadata, text=text)
         written.append(path.name)
     return written
 
@@ -169,20 +172,36 @@ def colorize_disparity(disparity: npt.NDArray[np.floating]) -> npt.NDArray[np.ui
         RGB, turbo colour map stretched over the 1st–99th percentile of valid disparities
         (near = red); invalid pixels black.
     """
-    import cv2
-
     check_shape(disparity, ("H", "W"), "disparity")
     with np.errstate(invalid="ignore"):
         valid = np.isfinite(disparity) & (disparity > 0)
     if not valid.any():
         return np.zeros((*disparity.shape, 3), dtype=np.uint8)
     lo, hi = np.percentile(disparity[valid], [1.0, 99.0])
-    scaled = np.clip((np.where(valid, disparity, lo) - lo) / max(hi - lo, 1e-6), 0.0, 1.0)
-    bgr = cv2.applyColorMap(np.rint(scaled * 255.0).astype(np.uint8), cv2.COLORMAP_TURBO)
-    # Whole-image channel swap, then invalid pixels zeroed: ~4× faster than two boolean gathers.
-    rgb: npt.NDArray[np.uint8] = cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
-    np.multiply(rgb, valid[..., None], out=rgb)
+    # (where(valid, d, lo) − lo) / span, clipped to [0, 1], · 255, rounded: in place, one buffer
+    # instead of five (each a fresh image-sized allocation), the same float64 operations.
+    scaled = np.where(valid, disparity, lo).astype(np.float64, copy=False)
+    scaled -= lo
+    scaled /= max(hi - lo, 1e-6)
+    np.clip(scaled, 0.0, 1.0, out=scaled)
+    scaled *= 255.0
+    level = np.rint(scaled, out=scaled).astype(np.uint16)
+    level[~valid] = 256  # the table's black entry
+    # One gather of 3-byte pixels from the colour table (OpenCV's turbo LUT, in RGB, black
+    # appended): ~2× faster than applyColorMap, a BGR→RGB swap and zeroing the invalid pixels.
+    rgb: npt.NDArray[np.uint8] = _turbo_rgb().take(level).view(np.uint8).reshape(*disparity.shape, 3)
     return rgb
+
+
+@lru_cache(maxsize=1)
+def _turbo_rgb() -> np.ndarray:
+    """OpenCV's turbo colour map as 257 three-byte RGB items, levels 0..255 then black: (257,) void24."""
+    import cv2
+
+    table = np.zeros((257, 3), dtype=np.uint8)
+    turbo = cv2.applyColorMap(np.arange(256, dtype=np.uint8).reshape(1, 256), cv2.COLORMAP_TURBO)
+    table[:256] = cv2.cvtColor(turbo, cv2.COLOR_BGR2RGB).reshape(256, 3)
+    return table.reshape(-1).view("V3")
 
 
 def write_disparity_png(path: str | Path, disparity: npt.NDArray[np.floating]) -> None:
@@ -199,10 +218,16 @@ def vertex_colors(mesh: Mesh) -> np.ndarray:
         :data:`OBSERVED_RGB` where observed, :data:`INFERRED_RGB` elsewhere, :data:`PLINTH_RGB`
         on a plinth (``mesh.plinth``).
     """
-    rgb = np.where(mesh.observed[:, None], np.array(OBSERVED_RGB), np.array(INFERRED_RGB)).astype(np.uint8)
-    if mesh.plinth is not None:
-        rgb[mesh.plinth] = PLINTH_RGB
+    rgb: np.ndarray = np.array(_PALETTE, dtype=np.uint8).take(_colour_kind(mesh), axis=0)
     return rgb
+
+
+def _colour_kind(mesh: Mesh) -> npt.NDArray[np.intp]:
+    """Each vertex's row of :data:`_PALETTE`: 0 inferred, 1 observed, 2 plinth; (n,) intp."""
+    kind = mesh.observed.astype(np.intp)
+    if mesh.plinth is not None:
+        kind[mesh.plinth] = 2
+    return kind
 
 
 def write_stl(path: str | Path, mesh: Mesh) -> None:
@@ -214,9 +239,11 @@ def write_stl(path: str | Path, mesh: Mesh) -> None:
     mesh : Mesh
         ``faces`` (m, 3) int64 with m ≥ 1.
     """
+    from services.worker.pipeline.geometry.mesh import row_lengths
+
     _require_faces(mesh)
     normals = mesh.face_normals
-    length = np.linalg.norm(normals, axis=1, keepdims=True)
+    length = row_lengths(normals)[:, None]
     normals = np.divide(normals, length, out=np.zeros_like(normals), where=length > 0)
     record = np.dtype([("normal", "<f4", 3), ("tri", "<f4", (3, 3)), ("attr", "<u2")])
     data = np.empty(mesh.n_faces, dtype=record)
@@ -254,9 +281,16 @@ def write_obj(
         The mesh's digits, when already computed (:func:`write_printable_files` shares them
         with the 3MF).
     """
-    rgb = (vertex_colors(mesh) if colors is None else np.asarray(colors)) / 255.0
     text = mesh_text(mesh) if text is None else text
     x, y, z = text.coords
+    rgb: list[tuple[np.ndarray, int] | Digits]
+    if colors is None:
+        # Three colours: their digits computed once each and gathered per vertex (the same text).
+        palette, kind = np.array(_PALETTE) / 255.0, _colour_kind(mesh)
+        rgb = [palette_digits(palette[:, c], kind, 4) for c in range(3)]
+    else:
+        levels = np.asarray(colors) / 255.0
+        rgb = [(levels[:, c], 4) for c in range(3)]
     lines = [f"# {part}".rstrip() for line in header_lines for part in str(line).splitlines() or [""]]
     lines.append(
         f"# vertices {mesh.n_vertices}, faces {mesh.n_faces}; colour: observed "
@@ -264,17 +298,13 @@ def write_obj(
     )
     with open(path, "wb") as fh:
         fh.write(("\n".join(lines) + "\n").encode("utf-8"))
-        fh.write(
-            text_table(
-                ["v ", " ", " ", " ", " ", " ", "\n"],
-                [x, y, z, (rgb[:, 0], 4), (rgb[:, 1], 4), (rgb[:, 2], 4)],
-            )
-        )
+        fh.write(text_table(["v ", " ", " ", " ", " ", " ", "\n"], [x, y, z, *rgb]))
         if mesh.n_faces:
-            f = mesh.faces + 1
+            f = mesh.faces  # written 1-based
             fh.write(
                 text_table(
-                    ["f ", " ", " ", "\n"], [text.indices(f[:, 0]), text.indices(f[:, 1]), text.indices(f[:, 2])]
+                    ["f ", " ", " ", "\n"],
+                    [text.indices(f[:, 0], plus=1), text.indices(f[:, 1], plus=1), text.indices(f[:, 2], plus=1)],
                 )
             )
 
@@ -307,7 +337,9 @@ def write_3mf(
         # html.escape, not xml.sax.saxutils (whose import pulls in urllib.request, ~10 ms of every
         # cold start): the same entities for text, and names are XML names, free of quotes.
         meta_xml.append(f'<metadata name="{escape(name)}">{escape(str(value), quote=False)}</metadata>')
-    material = np.asarray(~mesh.observed[mesh.faces].all(axis=1), dtype=np.int64)
+    corner_observed = mesh.observed.take(mesh.faces)
+    # Column by column: ~3× faster than a reduction over rows of three.
+    material = (~(corner_observed[:, 0] & corner_observed[:, 1] & corner_observed[:, 2])).astype(np.int64)
     observed_hex = "#{:02X}{:02X}{:02X}FF".format(*OBSERVED_RGB)
     inferred_hex = "#{:02X}{:02X}{:02X}FF".format(*INFERRED_RGB)
     plinth_base = ""
@@ -389,8 +421,8 @@ def write_ply_mesh(path: str | Path, mesh: Mesh, *, colors: np.ndarray | None = 
     )
     with open(path, "wb") as fh:
         fh.write(header.encode("ascii"))
-        fh.write(vdata.tobytes())
-        fh.write(fdata.tobytes())
+        fh.write(vdata.data)  # the arrays' own buffers, no bytes copies
+        fh.write(fdata.data)
 
 
 def write_ply_points(path: str | Path, points: FloatArray) -> None:
@@ -409,7 +441,7 @@ def write_ply_points(path: str | Path, points: FloatArray) -> None:
     )
     with open(path, "wb") as fh:
         fh.write(header.encode("ascii"))
-        fh.write(np.ascontiguousarray(points, dtype="<f4").tobytes())
+        fh.write(np.ascontiguousarray(points, dtype="<f4").data)
 
 
 def load_mesh(path: str | Path) -> Mesh:
