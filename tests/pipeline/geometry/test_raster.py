@@ -76,6 +76,7 @@ def test_z_buffer_is_the_maximum_over_covering_pairs_in_any_chunking(seed: int, 
     np.testing.assert_array_equal(top.face, face_index.ravel()[top.node])
     np.testing.assert_array_equal(top.l1, weights.reshape(-1, 3)[top.node, 1])
     np.testing.assert_array_equal(top.l2, weights.reshape(-1, 3)[top.node, 2])
+    np.testing.assert_array_equal(raster.top_heights(points, faces, top), heights.ravel()[top.node])
 
 
 @pytest.mark.parametrize("seed", range(3))
@@ -100,3 +101,4 @@ def test_top_faces_is_the_z_buffer_at_its_covered_nodes_over_many_box_sizes(seed
     np.testing.assert_array_equal(top.face, face_index.ravel()[top.node])
     np.testing.assert_array_equal(top.l1, weights.reshape(-1, 3)[top.node, 1])
     np.testing.assert_array_equal(top.l2, weights.reshape(-1, 3)[top.node, 2])
+    np.testing.assert_array_equal(raster.top_heights(points, faces, top), heights.ravel()[top.node])

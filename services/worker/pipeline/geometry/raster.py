@@ -15,7 +15,7 @@ import numpy as np
 
 from services.worker.pipeline.types import BoolArray, FloatArray, IntArray
 
-__all__ = ["TopFaces", "expand_counts", "rasterize_coverage", "rasterize_top", "top_faces"]
+__all__ = ["TopFaces", "expand_counts", "rasterize_coverage", "rasterize_top", "top_faces", "top_heights"]
 
 #: Candidate (triangle, cell) pairs handled per vectorised chunk: bounds memory to ~0.5 GB.
 _CHUNK = 4_000_000
@@ -81,7 +81,8 @@ def top_faces(points: FloatArray, faces: IntArray, origin: FloatArray, cell: flo
     """:func:`rasterize_top` at the covered nodes only (a sparse z-buffer, e.g. of a mostly empty image).
 
     Parameters and grid as :func:`rasterize_top`; the same triangles and weights at the same
-    nodes (the heights are not returned: the preview, its one user, never reads them).
+    nodes.  Heights are not returned (the preview never reads them); :func:`top_heights` gives
+    them where wanted.
 
     Notes
     -----
@@ -132,6 +133,19 @@ def top_faces(points: FloatArray, faces: IntArray, origin: FloatArray, cell: flo
         keep[cand.take(_topmost(slot.take(at), height, rank, cand.size))] = True
     chosen = np.flatnonzero(keep)
     return TopFaces(node.take(chosen), tri.face.take(t.take(chosen)), l1.take(chosen), l2.take(chosen))
+
+
+def top_heights(points: FloatArray, faces: IntArray, top: TopFaces) -> FloatArray:
+    """Return the height of each of ``top``'s nodes, (k,) float64, with the z-buffer's arithmetic.
+
+    The first corner's z plus the weighted rises to the other two, as :func:`rasterize_top`
+    computes a pair's height, so the same bits as its height grid at those nodes.
+    """
+    z = points[:, 2]
+    f = faces.take(top.face, axis=0)
+    z0 = z.take(f[:, 0])
+    out: FloatArray = z0 + top.l1 * (z.take(f[:, 1]) - z0) + top.l2 * (z.take(f[:, 2]) - z0)
+    return out
 
 
 def _topmost(node: np.ndarray, height: FloatArray, rank: IntArray, n_nodes: int) -> IntArray:

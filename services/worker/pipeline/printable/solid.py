@@ -13,7 +13,7 @@ import numpy as np
 
 from services.worker.pipeline.checks import check_shape
 from services.worker.pipeline.geometry.heightfield import heightfield_layout
-from services.worker.pipeline.geometry.raster import rasterize_coverage, rasterize_top, top_faces
+from services.worker.pipeline.geometry.raster import rasterize_coverage, rasterize_top, top_faces, top_heights
 from services.worker.pipeline.geometry.transform import affine, apply_transform
 from services.worker.pipeline.geometry.verdict import check_printable
 from services.worker.pipeline.params import PrintParams
@@ -163,7 +163,7 @@ def _ground_grid(
     # The covered nodes only (rasterize_top's values there, without its full weight grid).
     top = top_faces(ground, surface.faces, lo, cell, shape)
     heights = np.full(shape[0] * shape[1], np.nan)
-    heights[top.node] = top.height
+    heights[top.node] = top_heights(ground, surface.faces, top)
     # A covered node is measured when the nearest corner of the triangle above it was observed:
     # the first of the largest barycentric weights, as argmax over (1 − l1 − l2, l1, l2) picks it.
     l0 = 1.0 - top.l1 - top.l2
