@@ -7,6 +7,7 @@ import threading
 import time
 
 import numpy as np
+import pytest
 
 from services.worker.pipeline.resources import StageClock
 
@@ -64,3 +65,17 @@ def test_sampler_stops_at_report_and_when_the_clock_is_dropped() -> None:
     while len(_samplers()) > before and time.monotonic() < deadline:
         time.sleep(0.01)
     assert len(_samplers()) == before
+
+
+@pytest.mark.parametrize("proc_fs", [True, False])
+def test_rss_reader_agrees_with_psutil(proc_fs: bool, monkeypatch: pytest.MonkeyPatch) -> None:
+    import psutil
+
+    from services.worker.pipeline import resources
+
+    if not proc_fs:  # a system without /proc: psutil itself
+        monkeypatch.setattr(resources.os.path, "exists", lambda _path: False)
+    read = resources._rss_reader()
+    block = np.ones(64 * 2**20 // 8)  # touched: resident
+    assert abs(read() - psutil.Process().memory_info().rss) < 8 * 2**20
+    assert read() > block.nbytes

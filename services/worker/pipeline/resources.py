@@ -2,14 +2,13 @@
 
 from __future__ import annotations
 
+import os
 import threading
 import time
 import weakref
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from typing import Any
-
-import psutil
 
 
 class StageClock:
@@ -26,7 +25,7 @@ class StageClock:
     def __init__(self, interval_s: float = 0.02) -> None:
         self.interval_s = interval_s
         self.stages: dict[str, dict[str, float]] = {}
-        self._sampler = _Sampler(psutil.Process(), interval_s)
+        self._sampler = _Sampler(_rss_reader(), interval_s)
         weakref.finalize(self, self._sampler.stop.set)
         self._t0 = time.perf_counter()
 
@@ -61,15 +60,15 @@ class _Sampler:
     stored after the next one opened is dropped instead of raising the next stage's peak.
     """
 
-    def __init__(self, proc: psutil.Process, interval_s: float) -> None:
-        self.proc, self.interval_s = proc, interval_s
+    def __init__(self, rss: Callable[[], int], interval_s: float) -> None:
+        self.rss, self.interval_s = rss, interval_s
         self.stop = threading.Event()
         self._lock = threading.Lock()
         self._peak, self._window = 0, 0
         self._thread: threading.Thread | None = None
 
     def open_window(self) -> None:
-        rss = int(self.proc.memory_info().rss)
+        rss = self.rss()
         with self._lock:
             self._peak, self._window = rss, self._window + 1
         if self._thread is None:
@@ -78,14 +77,34 @@ class _Sampler:
 
     def close_window(self) -> int:
         """Return the window's peak RSS in bytes."""
-        rss = int(self.proc.memory_info().rss)
+        rss = self.rss()
         with self._lock:
             return max(self._peak, rss)
 
     def _run(self) -> None:
         while not self.stop.wait(self.interval_s):
             window = self._window
-            rss = int(self.proc.memory_info().rss)
+            rss = self.rss()
             with self._lock:
                 if window == self._window and rss > self._peak:
                     self._peak = rss
+
+
+def _rss_reader() -> Callable[[], int]:
+    """Return a function giving this process's resident set size in bytes.
+
+    On Linux the second field of ``/proc/self/statm`` (resident pages), which is what psutil
+    reads there too, without psutil's import (~8 ms of every CLI start); psutil elsewhere.
+    """
+    if os.path.exists("/proc/self/statm"):
+        page = os.sysconf("SC_PAGE_SIZE")
+
+        def statm() -> int:
+            with open("/proc/self/statm", "rb") as f:
+                return int(f.read().split()[1]) * page
+
+        return statm
+    import psutil
+
+    proc = psutil.Process()
+    return lambda: int(proc.memory_info().rss)
