@@ -92,12 +92,58 @@ def observed_flags(vertices: FloatArray, visible_points: FloatArray, tau_fractio
     -------
     observed : (n,) bool
     """
-    diagonal = float(np.linalg.norm(visible_points.max(axis=0) - visible_points.min(axis=0)))
+    low = visible_points.min(axis=0)
+    diagonal = float(np.linalg.norm(visible_points.max(axis=0) - low))
     if vertices.shape[0] == 0:
         return np.zeros(0, dtype=bool)
+    tau = tau_fraction * diagonal
+    observed = _sharing_a_cell(vertices, visible_points, low, tau)
+    rest = np.flatnonzero(~observed)
     # Queried on every core (as the cloud's outlier test): each vertex's answer is its own.
-    dist, _ = cKDTree(visible_points).query(vertices, distance_upper_bound=tau_fraction * diagonal, workers=-1)
-    return np.asarray(np.isfinite(dist), dtype=bool)
+    dist, _ = cKDTree(visible_points).query(vertices[rest], distance_upper_bound=tau, workers=-1)
+    observed[rest] = np.isfinite(dist)
+    return observed
+
+
+#: Most cells :func:`_sharing_a_cell` allocates (one byte each); τ is a fraction of the cloud's
+#: own diagonal, so the default 1 % needs (√3 / 0.01)³ ≈ 5.2 M.
+_MAX_CELLS = 1 << 23
+
+
+def _sharing_a_cell(vertices: FloatArray, points: FloatArray, low: FloatArray, tau: float) -> BoolArray:
+    """Vertices that share a cube of diagonal just under τ with a point: surely within τ of it.
+
+    A k-d tree query per vertex costs ~0.3 µs; most vertices of a completed surface lie among the
+    visible points, and a cube lookup settles most of them (~80 % on the synthetic default job);
+    the rest are queried.
+
+    Parameters
+    ----------
+    vertices : (n, 3) float64, metres
+    points : (M, 3) float64, metres
+    low : (3,) float64
+        ``points.min(axis=0)``.
+    tau : float, metres
+
+    Returns
+    -------
+    sure : (n,) bool
+        True only where a point lies within ``τ · (1 − 1e-9)`` (a margin far above rounding);
+        False says nothing (all False when the cube grid would be too large).
+    """
+    side = tau / np.sqrt(3.0) * (1.0 - 1e-9)
+    if not side > 0:
+        return np.zeros(vertices.shape[0], dtype=bool)
+    cells = np.floor((points - low) / side).astype(np.int64)
+    span = cells.max(axis=0) + 1
+    if float(np.prod(span.astype(np.float64))) > _MAX_CELLS:
+        return np.zeros(vertices.shape[0], dtype=bool)
+    occupied = np.zeros(int(np.prod(span)), dtype=bool)
+    occupied[(cells[:, 0] * span[1] + cells[:, 1]) * span[2] + cells[:, 2]] = True
+    at = np.floor((vertices - low) / side)
+    inside = ((at >= 0) & (at < span)).all(axis=1)  # NaN coordinates fail too
+    at = np.where(inside[:, None], at, 0.0).astype(np.int64)
+    return np.asarray(inside & occupied[(at[:, 0] * span[1] + at[:, 1]) * span[2] + at[:, 2]], dtype=bool)
 
 
 def complete_surface(

@@ -79,11 +79,8 @@ def anisotropic_fill(
 
     Parameters
     ----------
-    values : (R, C) float64
-        Values on observed cells (others ignored).
-    observed : (R, C) bool
-    region : (R, C) bool
-        Unknown cells to solve for.
+    values, observed, region : (R, C) float64, bool, bool
+        Boundary values, fixed cells and unknown cells, as every fill of :mod:`.fills` takes them.
     owner : (R, C) int64
         Region label of every cell (the nearest region's for cells outside one): an edge takes
         the weights of the higher label of its two cells.

@@ -188,10 +188,10 @@ def visible_cloud(depth: Float32Array, calib: Calibration, params: CloudParams) 
 
     Parameters
     ----------
-    depth : (H, W) float32, metres
-        NaN marks unknown depth.
-    calib : Calibration
+    depth, calib
+        As :func:`backproject` takes them.
     params : CloudParams
+        Stride and depth range of :func:`backproject`, then :func:`clean_cloud`'s clean-up.
 
     Returns
     -------
@@ -208,9 +208,7 @@ def visible_cloud(depth: Float32Array, calib: Calibration, params: CloudParams) 
     check_shape(depth, ("H", "W"), "depth")
     if not np.isfinite(depth).any():
         raise NoValidDepthError("depth map has no valid pixels", shape=tuple(depth.shape))
-    points, _ = backproject(
-        depth, calib, stride=params.stride, depth_range_m=(params.depth_min_m, params.depth_max_m)
-    )
+    points, _ = backproject(depth, calib, stride=params.stride, depth_range_m=(params.depth_min_m, params.depth_max_m))
     if points.shape[0] == 0:
         raise NoValidDepthError(
             f"no depth inside the range {params.depth_min_m}..{params.depth_max_m} m",

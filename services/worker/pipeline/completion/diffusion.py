@@ -16,9 +16,9 @@ from scipy import ndimage
 
 from services.worker.pipeline.completion.grid import (
     drop_unused_vertices,
+    grid_faces,
     grid_points,
     sample_grid,
-    triangulate_grid,
 )
 from services.worker.pipeline.params import CloudParams, CompletionParams
 from services.worker.pipeline.types import Float32Array, FloatArray, IntArray
@@ -59,18 +59,14 @@ def diffusion_mesh(
 
     Parameters
     ----------
-    depth : (H, W) float32, metres
-        NaN marks unknown depth; values outside the cloud's depth range count as unknown.
-    calib : Calibration
-    params : CompletionParams
-    cloud_params : CloudParams
-        Supplies the depth range.
+    depth, calib, params, cloud_params
+        As :func:`~.terrain.terrain_mesh` takes them (depth: (H, W) float32 metres, NaN or
+        outside the cloud's depth range unknown).
 
     Returns
     -------
-    vertices : (n, 3) float64, metres
-        Camera frame.
-    faces : (m, 3) int64
+    vertices, faces : (n, 3) float64 metres (camera frame), (m, 3) int64
+        As :func:`~.terrain.terrain_mesh`'s first two.
     """
     height, width = depth.shape
     rows = min(params.diffusion_rows, height)
@@ -92,9 +88,10 @@ def diffusion_mesh(
     depth_range = float(hi - lo)
     noise = params.diffusion_noise_fraction * depth_range * multiscale_noise(filled.shape, params.seed)
     filled = np.where(observed, filled, filled + noise)
-    vertices, faces, index = triangulate_grid(grid_points(filled, u, v, calib), np.ones_like(observed))
-    zf = filled.ravel()[index][faces]
+    points = grid_points(filled, u, v, calib)
+    faces, _ = grid_faces(points, np.ones_like(observed))
+    zf = filled.ravel()[faces]
     span = zf.max(axis=1) - zf.min(axis=1)
     faces = faces[span <= max(params.diffusion_max_span_m, params.diffusion_max_span_fraction * depth_range)]
-    vertices, faces, _ = drop_unused_vertices(vertices, faces)
+    vertices, faces, _ = drop_unused_vertices(points.reshape(-1, 3), faces)
     return vertices, faces

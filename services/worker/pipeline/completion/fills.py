@@ -4,6 +4,11 @@ This module owns how unknown inverse-depth residual is filled: the trend (a tens
 solved sparsely, every observed cell fixed), the conservative slope-free fill, their blend with
 distance to the data by the observed slope correlation length ``λ``, and the per-hole choice
 between the trend and the strike-following fill by held-out rim error.
+
+Every fill here (and :func:`~.anisotropic.anisotropic_fill`) solves one boundary-value problem
+on the grid: it takes *values* ((R, C) float64, read on observed cells only), ``observed``
+((R, C) bool, held fixed) and ``region`` ((R, C) bool, the unknown cells solved for), and
+returns the values on observed cells, its solution on ``region`` and NaN elsewhere.
 """
 
 from __future__ import annotations
@@ -83,11 +88,8 @@ def inpaint_residual(residual: FloatArray, observed: BoolArray, region: BoolArra
 
     Parameters
     ----------
-    residual : (R, C) float64
-        Values on observed cells (others ignored).
-    observed : (R, C) bool
-    region : (R, C) bool
-        Unknown cells to solve for.
+    residual, observed, region : (R, C) float64, bool, bool
+        The fills' boundary values, fixed cells and unknown cells (see the module docstring).
     tension_cells : float
         ℓ, grid cells: below it the fill bends like a thin plate, beyond it it relaxes flat.
 
@@ -213,10 +215,8 @@ def conservative_fill(
 
     Parameters
     ----------
-    w : (R, C) float64
-        Values on observed cells (others ignored).
-    observed : (R, C) bool
-    region : (R, C) bool
+    w, observed, region : (R, C) float64, bool, bool
+        The fills' boundary values, fixed cells and unknown cells (see the module docstring).
     length_cells : float
         λ, grid cells.
     transform : DistanceTransform, optional

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import numpy as np
 import numpy.typing as npt
+from scipy import ndimage
 
 from services.worker.pipeline.completion.cloud import pixel_rays
 from services.worker.pipeline.types import BoolArray, Float32Array, FloatArray, IntArray
@@ -64,11 +65,37 @@ def grid_points(depth_grid: FloatArray, u: FloatArray, v: FloatArray, calib: Cal
 
 
 def triangulate_grid(points: FloatArray, valid: BoolArray) -> tuple[FloatArray, IntArray, IntArray]:
-    """Triangulate the valid vertices of a grid, two triangles per full cell.
+    """Triangulate the valid vertices of a grid (:func:`grid_faces`), faces on the valid vertices.
+
+    Parameters
+    ----------
+    points, valid : (R, C, 3) float64, (R, C) bool
+        As :func:`grid_faces` takes them.
+
+    Returns
+    -------
+    vertices : (n, 3) float64
+        The valid grid vertices, row-major.
+    faces : (m, 3) int64
+        Counter-clockwise seen from the camera (normals toward it).
+    grid_index : (n,) int64
+        Flat grid index ``r * C + c`` of each vertex.
+    """
+    faces, _ = grid_faces(points, valid)
+    grid_index = np.flatnonzero(valid.ravel())
+    remap = np.full(valid.size, -1, dtype=np.int64)
+    remap[grid_index] = np.arange(grid_index.size)
+    return points.reshape(-1, 3)[grid_index], remap[faces], grid_index.astype(np.int64)
+
+
+def grid_faces(points: FloatArray, valid: BoolArray) -> tuple[IntArray, IntArray]:
+    """Triangles over the valid vertices of a grid, two per full cell, by flat grid index.
 
     Cells with four valid corners are split along their shorter 3-D diagonal (a ridge or step
     running diagonally is then not sawn into teeth); cells with three valid corners get the
-    one triangle those corners make, so boundaries are not left ragged.
+    one triangle those corners make, so boundaries are not left ragged.  The grid-based
+    completions filter these faces and then keep the vertices they use
+    (:func:`drop_unused_vertices` of ``points.reshape(-1, 3)``): one renumbering, not two.
 
     Parameters
     ----------
@@ -79,12 +106,13 @@ def triangulate_grid(points: FloatArray, valid: BoolArray) -> tuple[FloatArray, 
 
     Returns
     -------
-    vertices : (n, 3) float64
-        The valid grid vertices, row-major.
     faces : (m, 3) int64
-        Counter-clockwise seen from the camera (normals toward it).
-    grid_index : (n,) int64
-        Flat grid index ``r * C + c`` of each vertex.
+        Flat grid indices ``r * C + c`` of the corners, counter-clockwise seen from the camera
+        (normals toward it).
+    face_cell : (m,) int64
+        Where each face lies, ``4 · (r · (C − 1) + c) + k``: its cell ``(r, c)`` (top-left
+        vertex) and the cell corner it leaves out, ``k`` = 0 top-left, 1 top-right,
+        2 bottom-left, 3 bottom-right (what :func:`grid_face_components` reads).
     """
     rows, cols = valid.shape
     flat = np.arange(rows * cols).reshape(rows, cols)
@@ -103,21 +131,81 @@ def triangulate_grid(points: FloatArray, valid: BoolArray) -> tuple[FloatArray, 
     split_ad = np.zeros_like(full)
     split_ad[full] = ad < bc
     split_bc = full & ~split_ad
+    # (cells, corners, the corner left out: 0 top-left a, 1 top-right b, 2 bottom-left c, 3 d)
     candidates = [
-        (split_ad, (a, b, d)),
-        (split_ad, (a, d, c)),
-        (split_bc, (a, b, c)),
-        (split_bc, (b, d, c)),
-        (~va & vb & vc & vd, (b, d, c)),
-        (va & ~vb & vc & vd, (a, d, c)),
-        (va & vb & ~vc & vd, (a, b, d)),
-        (va & vb & vc & ~vd, (a, b, c)),
+        (split_ad, (a, b, d), 2),
+        (split_ad, (a, d, c), 1),
+        (split_bc, (a, b, c), 3),
+        (split_bc, (b, d, c), 0),
+        (~va & vb & vc & vd, (b, d, c), 0),
+        (va & ~vb & vc & vd, (a, d, c), 1),
+        (va & vb & ~vc & vd, (a, b, d), 2),
+        (va & vb & vc & ~vd, (a, b, c), 3),
     ]
-    faces_flat = np.concatenate([np.stack([i[m], j[m], k[m]], axis=1) for m, (i, j, k) in candidates])
-    grid_index = np.flatnonzero(ok)
-    remap = np.full(rows * cols, -1, dtype=np.int64)
-    remap[grid_index] = np.arange(grid_index.size)
-    return p[grid_index], remap[faces_flat], grid_index.astype(np.int64)
+    faces = np.concatenate([np.stack([i[m], j[m], k[m]], axis=1) for m, (i, j, k), _ in candidates])
+    face_cell = np.concatenate([4 * np.flatnonzero(m) + left_out for m, _, left_out in candidates])
+    return faces.astype(np.int64, copy=False), face_cell.astype(np.int64, copy=False)
+
+
+#: Pixels of a face in its cell's 3 × 3 block of :func:`grid_face_components`' image, by the cell
+#: corner it leaves out (rows: top-left, top-right, bottom-left, bottom-right left out).  A face
+#: holds the middle pixel of each cell side it contains and the block corner between them; the
+#: block centre joins a cell's two faces (they share its diagonal).
+_BLOCK_PIXELS = np.array(
+    [
+        [(1, 2), (2, 2), (2, 1)],  # (b, d, c): right and bottom sides
+        [(1, 0), (2, 0), (2, 1)],  # (a, d, c): left and bottom
+        [(0, 1), (0, 2), (1, 2)],  # (a, b, d): top and right
+        [(0, 1), (0, 0), (1, 0)],  # (a, b, c): top and left
+    ]
+)
+
+
+def grid_face_components(face_cell: IntArray, shape: tuple[int, int]) -> IntArray:
+    """Label the edge-connected pieces of (a subset of) :func:`grid_faces`' faces.
+
+    :func:`~services.worker.pipeline.geometry.mesh.face_components` with ``shared="edge"``,
+    same labels, without sorting edges: a grid face's edges are its cell's sides and one
+    diagonal, so each cell becomes a 3 × 3 block of pixels (:data:`_BLOCK_PIXELS`) and
+    4-connected pixels are faces sharing an edge.  A block's side column or row holds only
+    faces containing that side, so pixels touch across blocks exactly where both cells' faces
+    hold their shared side; within a block, only the centre joins the two faces.
+
+    Parameters
+    ----------
+    face_cell : (m,) int64
+        :func:`grid_faces`' ``face_cell`` of each face kept (any subset, any order).
+    shape : (R, C)
+        The grid's vertex shape.
+
+    Returns
+    -------
+    labels : (m,) int64
+        Component of each face, 0..k−1 numbered in the order of each component's first face
+        (as ``csgraph.connected_components`` numbers the faces' graph).
+    """
+    if face_cell.size == 0:
+        return np.zeros(0, dtype=np.int64)
+    cell_rows, cell_cols = shape[0] - 1, shape[1] - 1
+    width = 3 * cell_cols
+    cell, left_out = np.divmod(face_cell, 4)
+    # Flat image index of block pixel (i, j) of cell (r, c): 3·cell + 6·C'·r + (width·i + j).
+    corner = 3 * cell + 2 * width * (cell // cell_cols)
+    offset = _BLOCK_PIXELS[..., 0] * width + _BLOCK_PIXELS[..., 1]  # (4, 3)
+    pixels = corner[:, None] + offset[left_out]
+    image = np.zeros(3 * cell_rows * width, dtype=bool)
+    image[pixels] = True
+    # A cell holds two faces only when they are its two halves: its centre joins them.
+    two = np.flatnonzero(np.bincount(cell, minlength=cell_rows * cell_cols) == 2)
+    image[3 * two + 2 * width * (two // cell_cols) + width + 1] = True
+    labelled, _ = ndimage.label(image.reshape(3 * cell_rows, width))
+    found = labelled.ravel()[pixels[:, 0]]
+    # Renumber by first face: ndimage numbers pieces in raster order.
+    first = np.full(int(found.max()) + 1, found.size, dtype=np.int64)
+    np.minimum.at(first, found, np.arange(found.size))
+    rank = np.empty_like(first)
+    rank[np.argsort(first, kind="stable")] = np.arange(first.size)
+    return np.asarray(rank[found], dtype=np.int64)
 
 
 def drop_unused_vertices(

@@ -49,11 +49,11 @@ from scipy import ndimage
 from services.worker.pipeline.completion.fills import blend_fills, distance_to_observed
 from services.worker.pipeline.completion.grid import (
     drop_unused_vertices,
+    grid_face_components,
+    grid_faces,
     grid_points,
     sample_grid,
-    triangulate_grid,
 )
-from services.worker.pipeline.geometry.mesh import face_components
 from services.worker.pipeline.params import CloudParams, CompletionParams
 from services.worker.pipeline.types import BoolArray, Float32Array, FloatArray, IntArray
 from shared.schemas import Calibration
@@ -99,12 +99,14 @@ def fit_inverse_depth_plane(u: FloatArray, v: FloatArray, w: FloatArray, *, iter
     for _ in range(iterations + 1):
         coeffs = np.asarray(np.linalg.lstsq(design[keep], w[keep], rcond=None)[0], dtype=np.float64)
         residual = w - design @ coeffs
-        sigma = 1.4826 * np.median(np.abs(residual[keep] - np.median(residual[keep])))
+        kept = residual[keep]
+        sigma = 1.4826 * np.median(np.abs(kept - np.median(kept)))
         if not sigma > 0:
             break
         inliers = np.abs(residual) <= 3.0 * sigma
-        if inliers.sum() < 3:
-            # Too few inliers left to define a plane: the last fit stands.
+        if inliers.sum() < 3 or np.array_equal(inliers, keep):
+            # Too few inliers left to define a plane, or the same ones again (every further
+            # refit would repeat this one): the last fit stands.
             break
         keep = inliers
     return coeffs
@@ -205,21 +207,20 @@ def terrain_mesh(
         z_full = np.where(w_full > 0, 1.0 / w_full, np.nan)
         valid = (observed | region) & (z_full > cloud_params.depth_min_m) & (z_full < cloud_params.depth_max_m)
     sigma_grid = np.where(observed, 0.0, z_full**2 * spread * np.sqrt(np.clip(1.0 - rho**2, 0.0, 1.0)))
-    vertices, faces, index = triangulate_grid(grid_points(z_full, u, v, calib), valid)
-    sigma = sigma_grid.ravel()[index]
-    z_vertex = z_full.ravel()[index]
-    za, zb, zc = z_vertex[faces[:, 0]], z_vertex[faces[:, 1]], z_vertex[faces[:, 2]]
+    points = grid_points(z_full, u, v, calib)
+    faces, face_cell = grid_faces(points, valid)
+    z_flat = z_full.ravel()
+    za, zb, zc = z_flat[faces[:, 0]], z_flat[faces[:, 1]], z_flat[faces[:, 2]]
     jump = np.maximum(np.maximum(za, zb), zc) / np.minimum(np.minimum(za, zb), zc)
-    keep = jump <= params.terrain_max_depth_ratio
-    cut = int((~keep).sum())
-    faces = faces[keep]
-    labels = face_components(faces, vertices.shape[0], shared="edge")
+    kept = np.flatnonzero(jump <= params.terrain_max_depth_ratio)
+    cut = int(faces.shape[0] - kept.size)
+    labels = grid_face_components(face_cell[kept], valid.shape)
     dropped = 0
     if labels.size:
         largest = np.bincount(labels).argmax()
         dropped = int((labels != largest).sum())
-        faces = faces[labels == largest]
-    vertices, faces, (sigma,) = drop_unused_vertices(vertices, faces, sigma)
+        kept = kept[labels == largest]
+    vertices, faces, (sigma,) = drop_unused_vertices(points.reshape(-1, 3), faces[kept], sigma_grid.ravel())
     info = {
         "observed_cells": int(observed.sum()),
         "filled_cells": int((valid & ~observed).sum()),

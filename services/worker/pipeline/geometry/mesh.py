@@ -8,6 +8,9 @@ triangle integrals that the routes, the preview, the exporters and the metrics s
 
 :func:`face_corners` and :func:`corner_normals` give the corners and normals of a mesh's faces
 without the (m, 3, 3) gather, the same numbers faster.
+
+A mesh is ``vertices``, (n, 3) float64 positions, and ``faces``, (m, 3) int64 corner indices
+into them; results come in the positions' units.
 """
 
 from __future__ import annotations
@@ -63,8 +66,8 @@ def face_corners(vertices: FloatArray, faces: IntArray) -> tuple[FloatArray, Flo
 
     Parameters
     ----------
-    vertices : (n, 3) float64
-    faces : (m, 3) int64
+    vertices, faces : (n, 3) float64, (m, 3) int64
+        A mesh (see the module docstring).
 
     Returns
     -------
@@ -123,21 +126,30 @@ def triangle_areas(tri: FloatArray) -> FloatArray:
 def face_areas(vertices: FloatArray, faces: IntArray) -> FloatArray:
     """Area of each face, without gathering the (m, 3, 3) corner array.
 
-    :func:`triangle_areas` of ``vertices[faces]``, bit for bit, from :func:`face_corners`'
-    coordinate rows (about twice as fast on a large mesh).
+    :func:`triangle_areas` of ``vertices[faces]``, bit for bit: the same products, differences
+    and sums (``np.linalg.norm`` adds a row's three squares in order), each on one contiguous
+    (m,) row gathered from a contiguous coordinate column, about 4× as fast on a large mesh
+    (and twice as fast as the (3, m) rows of :func:`face_corners`, which are strided views).
 
     Parameters
     ----------
-    vertices : (n, 3) float64
-        Positions: the areas come in their square units.
-    faces : (m, 3) int64
-        Corner indices into ``vertices``.
+    vertices, faces : (n, 3) float64, (m, 3) int64
+        A mesh (see the module docstring): the areas come in its square units.
 
     Returns
     -------
     areas : (m,) float64
     """
-    areas: FloatArray = 0.5 * np.linalg.norm(corner_normals(*face_corners(vertices, faces)), axis=1)
+    a, b, c = np.ascontiguousarray(faces.T)
+    x, y, z = (np.ascontiguousarray(vertices[:, k]) for k in range(3))
+    ax, ay, az = x[a], y[a], z[a]
+    ux, uy, uz = x[b] - ax, y[b] - ay, z[b] - az
+    vx, vy, vz = x[c] - ax, y[c] - ay, z[c] - az
+    # _cross's products, then the squared norm.
+    n0 = uy * vz - uz * vy
+    n1 = uz * vx - ux * vz
+    n2 = ux * vy - uy * vx
+    areas: FloatArray = 0.5 * np.sqrt(n0 * n0 + n1 * n1 + n2 * n2)
     return areas
 
 
@@ -146,13 +158,13 @@ def signed_volume(vertices: FloatArray, faces: IntArray) -> float:
 
     Parameters
     ----------
-    vertices : (n, 3) float64
-    faces : (m, 3) int64
+    vertices, faces : (n, 3) float64, (m, 3) int64
+        A mesh (see the module docstring); meaningful when it is closed.
 
     Returns
     -------
     volume : float
-        Cubic units of ``vertices``; meaningful for a closed mesh.
+        Cubic units of the positions.
     """
     a, b, c = face_corners(vertices, faces)
     cross: FloatArray = np.empty((faces.shape[0], 3))
@@ -336,13 +348,13 @@ def largest_component(vertices: FloatArray, faces: IntArray) -> tuple[FloatArray
 
     Parameters
     ----------
-    vertices : (n, 3) float64
-    faces : (m, 3) int64
+    vertices, faces : (n, 3) float64, (m, 3) int64
+        A mesh (see the module docstring); faces sharing a vertex are connected.
 
     Returns
     -------
-    vertices : (n', 3) float64
-    faces : (m', 3) int64
+    vertices, faces : (n', 3) float64, (m', 3) int64
+        The component, only the vertices it uses.
     """
     labels = face_components(faces, vertices.shape[0])
     if labels.size == 0:
