@@ -130,10 +130,17 @@ def _edge_alignment(grey_l: npt.NDArray[np.float32], d: FloatArray) -> float:
     ok = np.isfinite(gx_d) & np.isfinite(gy_d)
     if ok.sum() < 2:
         return float("nan")
-    a, b = np.hypot(gx_i[ok], gy_i[ok]), np.hypot(gx_d[ok], gy_d[ok])
+    a, b = _magnitude(gx_i[ok], gy_i[ok]), _magnitude(gx_d[ok], gy_d[ok])
     if a.std() == 0.0 or b.std() == 0.0:
         return float("nan")
     return float(np.corrcoef(a, b)[0, 1])
+
+
+def _magnitude(x: FloatArray, y: FloatArray) -> FloatArray:
+    # sqrt(x² + y²) rather than np.hypot: ~6× faster, and within an ulp of it for gradients
+    # (no overflow or underflow to guard against), so the correlation moves by ~1e-16.
+    out: FloatArray = np.sqrt(x * x + y * y)
+    return out
 
 
 def middlebury_metrics(
