@@ -115,35 +115,32 @@ def grid_faces(points: FloatArray, valid: BoolArray) -> tuple[IntArray, IntArray
         2 bottom-left, 3 bottom-right (what :func:`grid_face_components` reads).
     """
     rows, cols = valid.shape
-    flat = np.arange(rows * cols).reshape(rows, cols)
-    a, b = flat[:-1, :-1].ravel(), flat[:-1, 1:].ravel()  # top-left, top-right
-    c, d = flat[1:, :-1].ravel(), flat[1:, 1:].ravel()  # bottom-left, bottom-right
-    ok = valid.ravel()
-    va, vb, vc, vd = ok[a], ok[b], ok[c], ok[d]
-    p = points.reshape(-1, 3)
+    # Cell corners as (R − 1, C − 1) slices of the grid: a top-left, b top-right, c bottom-left,
+    # d bottom-right.
+    corner = {"a": np.s_[:-1, :-1], "b": np.s_[:-1, 1:], "c": np.s_[1:, :-1], "d": np.s_[1:, 1:]}
+    va, vb, vc, vd = (valid[corner[k]].ravel() for k in "abcd")
     full = va & vb & vc & vd
-    # Diagonal lengths of the full cells only, one contiguous row per coordinate (the products
-    # and sums of np.linalg.norm, so the same bits).
-    x, y, z = (np.ascontiguousarray(p[:, k]) for k in range(3))
-    fa, fb, fc, fd = a[full], b[full], c[full], d[full]
-    ad = np.sqrt((x[fa] - x[fd]) ** 2 + (y[fa] - y[fd]) ** 2 + (z[fa] - z[fd]) ** 2)
-    bc = np.sqrt((x[fb] - x[fc]) ** 2 + (y[fb] - y[fc]) ** 2 + (z[fb] - z[fc]) ** 2)
-    split_ad = np.zeros_like(full)
-    split_ad[full] = ad < bc
+    # Diagonal lengths (the products and sums of np.linalg.norm, so the same bits), of every
+    # cell at once on the slices: only the full cells' are read.
+    x, y, z = points[..., 0], points[..., 1], points[..., 2]
+    with np.errstate(invalid="ignore"):
+        ad = np.sqrt(sum((q[corner["a"]] - q[corner["d"]]) ** 2 for q in (x, y, z)))
+        bc = np.sqrt(sum((q[corner["b"]] - q[corner["c"]]) ** 2 for q in (x, y, z)))
+    split_ad = full & (ad < bc).ravel()
     split_bc = full & ~split_ad
-    # (cells, corners, the corner left out: 0 top-left a, 1 top-right b, 2 bottom-left c, 3 d)
-    candidates = [
-        (split_ad, (a, b, d), 2),
-        (split_ad, (a, d, c), 1),
-        (split_bc, (a, b, c), 3),
-        (split_bc, (b, d, c), 0),
-        (~va & vb & vc & vd, (b, d, c), 0),
-        (va & ~vb & vc & vd, (a, d, c), 1),
-        (va & vb & ~vc & vd, (a, b, d), 2),
-        (va & vb & vc & ~vd, (a, b, c), 3),
-    ]
-    faces = np.concatenate([np.stack([i[m], j[m], k[m]], axis=1) for m, (i, j, k), _ in candidates])
-    face_cell = np.concatenate([4 * np.flatnonzero(m) + left_out for m, _, left_out in candidates])
+    # Per kind of face: its cells, then its corners as offsets from the cell's top-left vertex
+    # (a 0, b 1, c C, d C + 1) and the corner it leaves out (0 a, 1 b, 2 c, 3 d).
+    kinds = [split_ad, split_ad, split_bc, split_bc, ~va & vb & vc & vd, va & ~vb & vc & vd]
+    kinds += [va & vb & ~vc & vd, va & vb & vc & ~vd]
+    abd, adc, abc, bdc = (0, 1, cols + 1), (0, cols + 1, cols), (0, 1, cols), (1, cols + 1, cols)
+    corners = np.array([abd, adc, abc, bdc, bdc, adc, abd, abc])
+    left_out = np.array([2, 1, 3, 0, 0, 1, 2, 3])
+    cells = [np.flatnonzero(kind) for kind in kinds]
+    count = [cell.size for cell in cells]
+    cell = np.concatenate(cells)
+    # Built at once from the cells, in the order the kinds list them (no per-kind gathers).
+    faces = (cell + cell // (cols - 1))[:, None] + np.repeat(corners, count, axis=0)
+    face_cell = 4 * cell + np.repeat(left_out, count)
     return faces.astype(np.int64, copy=False), face_cell.astype(np.int64, copy=False)
 
 
