@@ -275,17 +275,23 @@ def interpolated_cells(
     pr, pc = rr.astype(np.float64), cc.astype(np.float64)
     hit = np.zeros(rr.size, dtype=bool)
     alive = np.arange(rr.size)
+    # A unit step from a cell inside lands at most two cells outside (rint rounds half to even),
+    # so one lookup in the grid padded by 2 answers "observed" (1) or "outside" (2) at once, and
+    # the live rays' state is kept compact rather than scattered back each step.
+    state = np.full((rows + 4, cols + 4), 2, dtype=np.int8)
+    state[2:-2, 2:-2] = observed
+    flat_state, stride = state.ravel(), cols + 4
     for _ in range(int(np.ceil(np.hypot(rows, cols)))):
         if alive.size == 0:
             break
-        pr[alive] += dr[alive]
-        pc[alive] += dc[alive]
-        ri, ci = np.rint(pr[alive]).astype(np.int64), np.rint(pc[alive]).astype(np.int64)
-        inside = (ri >= 0) & (ri < rows) & (ci >= 0) & (ci < cols)
-        met = np.zeros(alive.size, dtype=bool)
-        met[inside] = observed[ri[inside], ci[inside]]
+        pr += dr
+        pc += dc
+        seen = flat_state[(np.rint(pr).astype(np.int64) + 2) * stride + np.rint(pc).astype(np.int64) + 2]
+        met = seen == 1
         hit[alive[met]] = True
-        alive = alive[inside & ~met]
+        going = seen == 0
+        if not going.all():
+            alive, pr, pc, dr, dc = alive[going], pr[going], pc[going], dr[going], dc[going]
     out = np.zeros(observed.shape, dtype=bool)
     out[rr[hit], cc[hit]] = True
     return out
