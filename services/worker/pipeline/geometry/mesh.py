@@ -385,13 +385,19 @@ def terrain_inferred_fraction(mesh: Mesh) -> float:
     """
     if mesh.n_faces == 0:
         return 0.0
-    normal_z2 = mesh.face_normals  # 2·area·n
-    area = 0.5 * np.linalg.norm(normal_z2, axis=1)
-    top = normal_z2[:, 2] > 0
+    n = mesh.face_normals  # 2·area·n
+    top = n[:, 2] > 0
     if mesh.plinth is not None:
         top &= ~mesh.plinth[mesh.faces].any(axis=1)
-    total = float(area[top].sum())
+    faces = mesh.faces[top]
+    n = n[top]
+    # np.linalg.norm(n, axis=1) adds a row's squares in order: the same bits, ~3× faster by column.
+    area = 0.5 * np.sqrt(n[:, 0] * n[:, 0] + n[:, 1] * n[:, 1] + n[:, 2] * n[:, 2])
+    total = float(area.sum())
     if total <= 0:
         return 0.0
-    inferred = 1.0 - mesh.observed[mesh.faces[top]].mean(axis=1)
-    return float((area[top] * inferred).sum() / total)
+    # The mean of the three flags, as .mean(axis=1) gives it (an exact count over 3).
+    observed = mesh.observed
+    count = observed[faces[:, 0]].astype(np.float64) + observed[faces[:, 1]] + observed[faces[:, 2]]
+    inferred = 1.0 - count / 3.0
+    return float((area * inferred).sum() / total)

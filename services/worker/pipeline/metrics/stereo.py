@@ -85,7 +85,7 @@ def stereo_proxy_metrics(
         "reprojection_valid_fraction": float(reproj.mean()),
         "photometric_error": _photometric_error(grey_l, grey_r, src, reproj),
         "edge_alignment": _edge_alignment(grey_l, d),
-        "median_disparity_px": _median(d[valid]),
+        "median_disparity_px": _median(d[valid], finite=True),
         "disparity_gradient": _median(np.abs(d[:-1, 1:] - d[:-1, :-1]) + np.abs(d[1:, :-1] - d[:-1, :-1])),
     }
     if calib is not None:
@@ -95,13 +95,14 @@ def stereo_proxy_metrics(
             depth = calib.fx * calib.baseline_m / (d + calib.doffs)
             depth_ok = valid & (depth > depth_range_m[0]) & (depth < depth_range_m[1])
         out["valid_depth_fraction"] = float(depth_ok.mean())
-        out["median_depth_m"] = _median(depth[depth_ok])
+        out["median_depth_m"] = _median(depth[depth_ok], finite=True)
     return out
 
 
-def _median(values: FloatArray) -> float:
-    finite = values[np.isfinite(values)]
-    return float(np.median(finite)) if finite.size else float("nan")
+def _median(values: FloatArray, *, finite: bool = False) -> float:
+    # finite: the caller's values are all finite already (no second filtering copy).
+    kept = values if finite else values[np.isfinite(values)]
+    return float(np.median(kept)) if kept.size else float("nan")
 
 
 def _photometric_error(
@@ -109,14 +110,15 @@ def _photometric_error(
 ) -> float:
     if not reproj.any():
         return float("nan")
-    # Flat indices: the right image's row of each pixel starts at flat − flat mod W.
-    width = grey_r.shape[1]
+    # Flat indices: the right image's row of each pixel starts at flat − flat mod W, here
+    # repeated per row's count (row-major order) rather than an int64 modulo per pixel.
+    height, width = grey_r.shape
     flat = np.flatnonzero(reproj)
     x = src.ravel()[flat]
     x0 = np.floor(x).astype(np.int64)
     x1 = np.minimum(x0 + 1, width - 1)
     frac = x - x0
-    row_start = flat - flat % width
+    row_start = np.repeat(np.arange(height, dtype=np.int64) * width, np.count_nonzero(reproj, axis=1))
     right = grey_r.ravel()
     sampled = (1.0 - frac) * right[row_start + x0] + frac * right[row_start + x1]
     return float(np.mean(np.abs(grey_l.ravel()[flat].astype(np.float64) - sampled)))
