@@ -236,8 +236,9 @@ def conservative_fill(
     out[known] = w.ravel()[known]
     if unknown.size:
         screen = 1.0 / (max(length_cells, 1.0) * np.maximum(distance.ravel()[unknown], 1.0))
-        system = lap[unknown][:, unknown] + sparse.diags(screen)
-        rhs = screen * nearest.ravel()[unknown] - lap[unknown][:, known] @ out[known]
+        head = lap[unknown]
+        system = head[:, unknown] + sparse.diags(screen)
+        rhs = screen * nearest.ravel()[unknown] - head[:, known] @ out[known]
         out[unknown] = solve_spd(system, rhs)
     return out.reshape(w.shape)
 

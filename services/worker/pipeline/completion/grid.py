@@ -185,7 +185,7 @@ def grid_face_components(face_cell: IntArray, shape: tuple[int, int]) -> IntArra
         return np.zeros(0, dtype=np.int64)
     cell_rows, cell_cols = shape[0] - 1, shape[1] - 1
     width = 3 * cell_cols
-    cell, left_out = np.divmod(face_cell, 4)
+    cell, left_out = face_cell >> 2, face_cell & 3
     # Flat image index of block pixel (i, j) of cell (r, c): 3·cell + 6·C'·r + (width·i + j).
     corner = 3 * cell + 2 * width * (cell // cell_cols)
     offset = _BLOCK_PIXELS[..., 0] * width + _BLOCK_PIXELS[..., 1]  # (4, 3)
@@ -226,4 +226,4 @@ def drop_unused_vertices(
     used = np.zeros(vertices.shape[0], dtype=bool)
     used[faces.ravel()] = True
     remap = np.cumsum(used) - 1
-    return vertices[used], remap[faces].astype(np.int64), [e[used] for e in extra]
+    return vertices[used], remap[faces].astype(np.int64, copy=False), [e[used] for e in extra]
