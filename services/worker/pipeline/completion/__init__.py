@@ -140,10 +140,14 @@ def _sharing_a_cell(vertices: FloatArray, points: FloatArray, low: FloatArray, t
         return np.zeros(vertices.shape[0], dtype=bool)
     occupied = np.zeros(int(np.prod(span)), dtype=bool)
     occupied[(cells[:, 0] * span[1] + cells[:, 1]) * span[2] + cells[:, 2]] = True
-    at = np.floor((vertices - low) / side)
-    inside = ((at >= 0) & (at < span)).all(axis=1)  # NaN coordinates fail too
-    at = np.where(inside[:, None], at, 0.0).astype(np.int64)
-    return np.asarray(inside & occupied[(at[:, 0] * span[1] + at[:, 1]) * span[2] + at[:, 2]], dtype=bool)
+    # The vertices' cells column by column (the same arithmetic as on the (n, 3) block).
+    inside = np.ones(vertices.shape[0], dtype=bool)
+    flat = np.zeros(vertices.shape[0], dtype=np.int64)
+    for k in range(3):
+        at = np.floor((vertices[:, k] - low[k]) / side)
+        inside &= (at >= 0) & (at < span[k])  # NaN coordinates fail too
+        flat = flat * span[k] + np.where(inside, at, 0.0).astype(np.int64)
+    return np.asarray(inside & occupied[np.where(inside, flat, 0)], dtype=bool)
 
 
 def complete_surface(

@@ -102,11 +102,11 @@ def backproject(
     if stride < 1:
         raise ValueError(f"stride must be >= 1, got {stride}")
     zmin, zmax = depth_range_m
-    vv, uu = np.mgrid[0 : depth.shape[0] : stride, 0 : depth.shape[1] : stride]
-    z = depth[vv, uu].astype(np.float64)
+    z = depth[::stride, ::stride].astype(np.float64)
     with np.errstate(invalid="ignore"):
         keep = np.isfinite(z) & (z > zmin) & (z < zmax)
-    u, v, z = uu[keep], vv[keep], z[keep]
+    rows, cols = np.nonzero(keep)  # row-major, as the pixels are listed
+    u, v, z = cols * stride, rows * stride, z[keep]
     points = pixel_rays(u, v, calib) * z[:, None]
     pixels = np.stack([u, v], axis=1).astype(np.int64)
     return points, pixels
