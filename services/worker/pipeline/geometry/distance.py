@@ -221,9 +221,9 @@ def _masked_grid_distance(points: FloatArray, grid: MaskedGrid, vertices: FloatA
         keep = kept[i, j]
         owner, i, j = owner[keep], i[keep], j[keep]
         gap = _gap_to_box(p[0, owner], p[1, owner], j * cell, (j + 1) * cell, i * cell, (i + 1) * cell)
-        top = (gap < best[owner]) & ((i != done_i[owner]) | (j != done_j[owner]))
-        if top.any():
-            np.minimum.at(best, owner[top], _cell_distance(p[:, owner[top]], i[top], j[top], h, cell))
+        top = np.flatnonzero((gap < best[owner]) & ((i != done_i[owner]) | (j != done_j[owner])))
+        if top.size:
+            _near_triangles_distance(p, best, owner[top], i[top], j[top], gap[top], h, cell)
         side = has_wall[i, j] & (gap < best[owner])
         _walls_distance(p, best, owner[side], i[side], j[side], walls, wall_faces, vertices, cell)
     return best
@@ -324,6 +324,26 @@ def _walls_distance(
     q = p[:, at]
     d = np.minimum(_faces_distance(q, vertices, wall_faces[0][k]), _faces_distance(q, vertices, wall_faces[1][k]))
     np.minimum.at(best, at, d)
+
+
+def _near_triangles_distance(
+    p: FloatArray, best: FloatArray, at: IntArray, i: IntArray, j: IntArray, gap: FloatArray, h: FloatArray, cell: float
+) -> None:
+    """Lower ``best`` (in place) by the top triangles of cells (i, j) that could be nearer than it.
+
+    ``at`` indexes the points ``p`` (3, n) paired with each cell, ``gap`` is the point's
+    horizontal distance to the cell.  A triangle lies in its cell on one side of the diagonal, so
+    its horizontal distance is at least the larger of ``gap`` and the distance to that side; one
+    farther than the bound (by a margin far above rounding) cannot lower it and is not measured.
+    """
+    u, w = p[0, at] / cell - j, p[1, at] / cell - i  # in cells, from the cell's corner
+    across = (w - u) * (cell / np.sqrt(2.0))  # > 0: on the second triangle's side of the diagonal
+    bound = best[at] + 1e-9 * cell
+    first = np.flatnonzero(np.maximum(gap, across) < bound)  # (v00, v01, v11): u ≥ w
+    second = np.flatnonzero(np.maximum(gap, -across) < bound)  # (v00, v11, v10): u ≤ w
+    pair, is_first = np.concatenate([first, second]), np.arange(first.size + second.size) < first.size
+    d = _cell_triangle_distance(p[:, at[pair]], i[pair], j[pair], is_first, h, cell)
+    np.minimum.at(best, at[pair], d)
 
 
 def _cell_distance(p: FloatArray, i: IntArray, j: IntArray, h: FloatArray, cell: float) -> FloatArray:
