@@ -107,7 +107,7 @@ def backproject(
         keep = np.isfinite(z) & (z > zmin) & (z < zmax)
     rows, cols = np.nonzero(keep)  # row-major, as the pixels are listed
     u, v, z = cols * stride, rows * stride, z[keep]
-    points = pixel_rays(u, v, calib) * z[:, None]
+    points = pixel_rays(u.astype(np.float64), v.astype(np.float64), calib) * z[:, None]
     pixels = np.stack([u, v], axis=1).astype(np.int64)
     return points, pixels
 
