@@ -128,8 +128,8 @@ def face_areas(vertices: FloatArray, faces: IntArray) -> FloatArray:
 
     :func:`triangle_areas` of ``vertices[faces]``, bit for bit: the same products, differences
     and sums (``np.linalg.norm`` adds a row's three squares in order), each on one contiguous
-    (m,) row gathered from a contiguous coordinate column, about 4× as fast on a large mesh
-    (and twice as fast as the (3, m) rows of :func:`face_corners`, which are strided views).
+    (m,) row gathered from a contiguous coordinate column: ~1.8× as fast as on the strided
+    (3, m) rows of :func:`face_corners` (153k faces: 8 → 4.5 ms).
 
     Parameters
     ----------
