@@ -102,12 +102,12 @@ def backproject(
     if stride < 1:
         raise ValueError(f"stride must be >= 1, got {stride}")
     zmin, zmax = depth_range_m
-    vv, uu = np.mgrid[0 : depth.shape[0] : stride, 0 : depth.shape[1] : stride]
-    z = depth[vv, uu].astype(np.float64)
+    z = depth[::stride, ::stride].astype(np.float64)
     with np.errstate(invalid="ignore"):
         keep = np.isfinite(z) & (z > zmin) & (z < zmax)
-    u, v, z = uu[keep], vv[keep], z[keep]
-    points = pixel_rays(u, v, calib) * z[:, None]
+    rows, cols = np.nonzero(keep)  # row-major, as the pixels are listed
+    u, v, z = cols * stride, rows * stride, z[keep]
+    points = pixel_rays(u.astype(np.float64), v.astype(np.float64), calib) * z[:, None]
     pixels = np.stack([u, v], axis=1).astype(np.int64)
     return points, pixels
 
@@ -188,10 +188,10 @@ def visible_cloud(depth: Float32Array, calib: Calibration, params: CloudParams) 
 
     Parameters
     ----------
-    depth : (H, W) float32, metres
-        NaN marks unknown depth.
-    calib : Calibration
+    depth, calib
+        As :func:`backproject` takes them.
     params : CloudParams
+        Stride and depth range of :func:`backproject`, then :func:`clean_cloud`'s clean-up.
 
     Returns
     -------
@@ -208,9 +208,7 @@ def visible_cloud(depth: Float32Array, calib: Calibration, params: CloudParams) 
     check_shape(depth, ("H", "W"), "depth")
     if not np.isfinite(depth).any():
         raise NoValidDepthError("depth map has no valid pixels", shape=tuple(depth.shape))
-    points, _ = backproject(
-        depth, calib, stride=params.stride, depth_range_m=(params.depth_min_m, params.depth_max_m)
-    )
+    points, _ = backproject(depth, calib, stride=params.stride, depth_range_m=(params.depth_min_m, params.depth_max_m))
     if points.shape[0] == 0:
         raise NoValidDepthError(
             f"no depth inside the range {params.depth_min_m}..{params.depth_max_m} m",

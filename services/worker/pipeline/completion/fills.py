@@ -4,6 +4,11 @@ This module owns how unknown inverse-depth residual is filled: the trend (a tens
 solved sparsely, every observed cell fixed), the conservative slope-free fill, their blend with
 distance to the data by the observed slope correlation length ``λ``, and the per-hole choice
 between the trend and the strike-following fill by held-out rim error.
+
+Every fill here (and :func:`~.anisotropic.anisotropic_fill`) solves one boundary-value problem
+on the grid: it takes *values* ((R, C) float64, read on observed cells only), ``observed``
+((R, C) bool, held fixed) and ``region`` ((R, C) bool, the unknown cells solved for), and
+returns the values on observed cells, its solution on ``region`` and NaN elsewhere.
 """
 
 from __future__ import annotations
@@ -83,11 +88,8 @@ def inpaint_residual(residual: FloatArray, observed: BoolArray, region: BoolArra
 
     Parameters
     ----------
-    residual : (R, C) float64
-        Values on observed cells (others ignored).
-    observed : (R, C) bool
-    region : (R, C) bool
-        Unknown cells to solve for.
+    residual, observed, region : (R, C) float64, bool, bool
+        The fills' boundary values, fixed cells and unknown cells (see the module docstring).
     tension_cells : float
         ℓ, grid cells: below it the fill bends like a thin plate, beyond it it relaxes flat.
 
@@ -213,10 +215,8 @@ def conservative_fill(
 
     Parameters
     ----------
-    w : (R, C) float64
-        Values on observed cells (others ignored).
-    observed : (R, C) bool
-    region : (R, C) bool
+    w, observed, region : (R, C) float64, bool, bool
+        The fills' boundary values, fixed cells and unknown cells (see the module docstring).
     length_cells : float
         λ, grid cells.
     transform : DistanceTransform, optional
@@ -236,8 +236,9 @@ def conservative_fill(
     out[known] = w.ravel()[known]
     if unknown.size:
         screen = 1.0 / (max(length_cells, 1.0) * np.maximum(distance.ravel()[unknown], 1.0))
-        system = lap[unknown][:, unknown] + sparse.diags(screen)
-        rhs = screen * nearest.ravel()[unknown] - lap[unknown][:, known] @ out[known]
+        head = lap[unknown]
+        system = head[:, unknown] + sparse.diags(screen)
+        rhs = screen * nearest.ravel()[unknown] - head[:, known] @ out[known]
         out[unknown] = solve_spd(system, rhs)
     return out.reshape(w.shape)
 
@@ -275,17 +276,23 @@ def interpolated_cells(
     pr, pc = rr.astype(np.float64), cc.astype(np.float64)
     hit = np.zeros(rr.size, dtype=bool)
     alive = np.arange(rr.size)
+    # A unit step from a cell inside lands at most two cells outside (rint rounds half to even),
+    # so one lookup in the grid padded by 2 answers "observed" (1) or "outside" (2) at once, and
+    # the live rays' state is kept compact rather than scattered back each step.
+    state = np.full((rows + 4, cols + 4), 2, dtype=np.int8)
+    state[2:-2, 2:-2] = observed
+    flat_state, stride = state.ravel(), cols + 4
     for _ in range(int(np.ceil(np.hypot(rows, cols)))):
         if alive.size == 0:
             break
-        pr[alive] += dr[alive]
-        pc[alive] += dc[alive]
-        ri, ci = np.rint(pr[alive]).astype(np.int64), np.rint(pc[alive]).astype(np.int64)
-        inside = (ri >= 0) & (ri < rows) & (ci >= 0) & (ci < cols)
-        met = np.zeros(alive.size, dtype=bool)
-        met[inside] = observed[ri[inside], ci[inside]]
+        pr += dr
+        pc += dc
+        seen = flat_state[(np.rint(pr).astype(np.int64) + 2) * stride + np.rint(pc).astype(np.int64) + 2]
+        met = seen == 1
         hit[alive[met]] = True
-        alive = alive[inside & ~met]
+        going = seen == 0
+        if not going.all():
+            alive, pr, pc, dr, dc = alive[going], pr[going], pc[going], dr[going], dc[going]
     out = np.zeros(observed.shape, dtype=bool)
     out[rr[hit], cc[hit]] = True
     return out
