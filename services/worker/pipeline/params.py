@@ -203,6 +203,13 @@ class CompletionParams(_Frozen):
         "an edge band of 45 % of a 4:3 frame's width (0.36 of its diagonal): the fill there is the slope-free "
         "conservative continuation and carries its growing σ, so it no longer needs a tighter bound.",
     )
+    terrain_max_extrapolation_past_cut: float = Field(
+        0.0,
+        ge=0.0,
+        description="terrain_max_extrapolation for a depth map cut at the print tolerance (camera models, no "
+        "depth_max_m): past the cut lies ground the print cannot show, so holes are filled but nothing is "
+        "extrapolated into it. On sol 395 even 8 cells into the cut's ragged fringe took the fill from 5 s to 107 s.",
+    )
     terrain_ground_tilt_deg: float = Field(
         45.0,
         description="A fitted inverse-depth plane tilted more than this from facing the camera is taken as the "

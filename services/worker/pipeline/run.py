@@ -159,11 +159,9 @@ def reconstruct(job: RunInput, ctx: RunContext) -> MetricsReport:
             depth_range = (depth_range[0], float(np.nextafter(cut["depth_max_m"], math.inf)))
     with _stage(ctx, clock, "completion"):
         cloud_params = params.cloud.model_copy(update={"depth_min_m": depth_range[0], "depth_max_m": depth_range[1]})
-        # Past the tolerance cut lies ground the print cannot show: the completion fills holes but extrapolates
-        # nothing into it (on sol 395 even 8 cells into the cut's ragged fringe took it from 5 s to 107 s).
         fills = params.completion
         if cut is not None:
-            fills = fills.model_copy(update={"terrain_max_extrapolation": 0.0})
+            fills = fills.model_copy(update={"terrain_max_extrapolation": fills.terrain_max_extrapolation_past_cut})
         completed = completion.complete_surface(depth, work_calib, options.completion, fills, cloud_params)
     with _stage(ctx, clock, "printable"):
         printed = printable.make_printable(
