@@ -3,16 +3,13 @@
 Owns :func:`disc`, :func:`dilate`, :func:`erode`, :func:`interior` and :func:`fill_holes`, each
 the same mask as scipy.ndimage gives, bit for bit (``binary_dilation`` / ``binary_erosion``
 with a :func:`disc` structure, a thresholded ``distance_transform_edt``, ``binary_fill_holes``),
-at a fraction of the cost on a footprint grid (~300 × 320 nodes): ndimage visits every
-structure element at every node (or, for the distances, runs a feature transform), while a
-disc is a stack of centred rows, so a dilation is a few whole-array ORs of shifted views (rows
-widened one step at a time, then the rows of the disc stacked), and a filled mask is one
-labelling of the background.
+at a fraction of the cost on a footprint grid (~300 × 320 nodes): the dilations and erosions
+are OpenCV's (a disc-shaped kernel over the mask as 0/1 bytes, vectorised, where ndimage
+visits every structure element at every node in turn, or for the distances runs a feature
+transform), and a filled mask is one labelling of the background.
 """
 
 from __future__ import annotations
-
-import math
 
 import numpy as np
 from scipy import ndimage
@@ -45,7 +42,7 @@ def dilate(mask: BoolArray, radius: int, *, border: bool = False) -> BoolArray:
         The nodes within the disc of some node of ``mask`` (the disc is symmetric: its
         reflection, which a dilation uses, is itself).
     """
-    return _sweep(mask, _half_widths(radius, radius * radius + radius), border, np.logical_or)
+    return _filter(mask, disc(radius), border, dilation=True)
 
 
 def erode(mask: BoolArray, radius: int, *, border: bool = False) -> BoolArray:
@@ -53,7 +50,7 @@ def erode(mask: BoolArray, radius: int, *, border: bool = False) -> BoolArray:
 
     Parameters and shapes as :func:`dilate`; returns the nodes whose whole disc lies in ``mask``.
     """
-    return _sweep(mask, _half_widths(radius, radius * radius + radius), border, np.logical_and)
+    return _filter(mask, disc(radius), border, dilation=False)
 
 
 def interior(mask: BoolArray, radius: int) -> BoolArray:
@@ -73,31 +70,21 @@ def interior(mask: BoolArray, radius: int) -> BoolArray:
     -------
     (ny, nx) bool
     """
-    return _sweep(mask, _half_widths(radius, radius * radius), False, np.logical_and)
+    r = np.arange(-int(radius), int(radius) + 1)
+    return _filter(mask, r[:, None] ** 2 + r[None, :] ** 2 <= radius * radius, False, dilation=False)
 
 
-def _half_widths(radius: int, limit: int) -> list[int]:
-    """For each row dy = 0 .. radius of a disc, the largest dx with dx² + dy² ≤ ``limit``."""
-    return [math.isqrt(limit - dy * dy) for dy in range(int(radius) + 1)]
+def _filter(mask: BoolArray, kernel: BoolArray, border: bool, *, dilation: bool) -> BoolArray:
+    """OpenCV's dilation (max) or erosion (min) of ``mask`` over a symmetric ``kernel``, ``border`` beyond the array."""
+    import cv2
 
-
-def _sweep(mask: BoolArray, half: list[int], border: bool, combine: np.ufunc) -> BoolArray:
-    """Combine ``mask`` over a disc's offsets (rows ``half`` wide): along rows, then across the rows."""
-    ny, nx = mask.shape
-    r = max(len(half) - 1, half[0])
-    padded = np.pad(np.asarray(mask, dtype=bool), r, constant_values=border)
-    # rows[w]: each node combined over dx in [-w, w], for all padded rows.
-    rows = [padded[:, r : r + nx].copy()]
-    for w in range(1, half[0] + 1):
-        widened = combine(rows[-1], padded[:, r + w : r + w + nx])
-        combine(widened, padded[:, r - w : r - w + nx], out=widened)
-        rows.append(widened)
-    out = rows[half[0]][r : r + ny].copy()
-    for dy in range(1, len(half)):
-        row = rows[half[dy]]
-        combine(out, row[r + dy : r + dy + ny], out=out)
-        combine(out, row[r - dy : r - dy + ny], out=out)
-    return out
+    grid = np.ascontiguousarray(mask, dtype=bool)
+    if grid.size == 0:
+        return grid.copy()
+    op = cv2.dilate if dilation else cv2.erode
+    out = op(grid.view(np.uint8), kernel.astype(np.uint8), borderType=cv2.BORDER_CONSTANT, borderValue=int(border))
+    result: BoolArray = np.asarray(out).view(bool)
+    return result
 
 
 def fill_holes(mask: BoolArray) -> BoolArray:
