@@ -109,7 +109,7 @@ def evaluate_with_map(
     start = time.perf_counter()
     disp = compute_disparity(
         grey_l, grey_r, method, params, max_disparity=bound,
-        learned=learned_config(get_settings()), learned_params=DEFAULT_PARAMS.learned,
+        learned=learned_config(get_settings(), method), learned_params=DEFAULT_PARAMS.learned,
     )  # fmt: skip
     seconds = time.perf_counter() - start
     row: dict[str, Any] = {"scene": scene.name, "method": method.value, "ndisp": bound or params.num_disparities}

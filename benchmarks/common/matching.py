@@ -66,7 +66,7 @@ def match(
         else:
             disp = compute_disparity(
                 left, right, method, params, calib=calib, depth_range_m=DEPTH_RANGE,
-                learned=learned_config(get_settings()), learned_params=DEFAULT_PARAMS.learned,
+                learned=learned_config(get_settings(), method), learned_params=DEFAULT_PARAMS.learned,
             )  # fmt: skip
     except (MissingWeightsError, ExtrasMissingError) as exc:
         return None, 0.0, f"{exc.code}: {exc.detail}"

@@ -1,9 +1,10 @@
 """The worker layer's half of a job: decode uploads, fetch rover pairs, build the run context from ``Settings``.
 
 The Celery task and the CLI call these, then ``pipeline.run.reconstruct(job, ctx)``: file
-decoding (with the deployment's pixel limit), rover fetching (network, through ``sources``)
-and the translation of ``MARSPRINT_*`` settings into the pipeline's typed arguments happen
-here, so the pipeline itself reads no settings and does no I/O but writing its artifacts.
+decoding (with the deployment's pixel limit), rover fetching (network, through ``sources``),
+resolving the learned matchers' weights (through ``weights``) and the translation of
+``MARSPRINT_*`` settings into the pipeline's typed arguments happen here, so the pipeline
+itself reads no settings and does no I/O but writing its artifacts.
 
 Owns the decoders of uploaded files (:func:`load_image`, :func:`load_calibration`,
 :func:`load_dem`).  Images are decoded with Pillow, whose ``Image.open`` reads only the
@@ -24,7 +25,7 @@ import numpy.typing as npt
 
 from shared.config import Settings
 from shared.errors import CalibrationError, CancelledError, ImageFormatError, ImageTooLargeError
-from shared.schemas import Calibration, JobOptions
+from shared.schemas import Calibration, JobOptions, StereoMethod
 
 if TYPE_CHECKING:
     from services.worker.pipeline.geometry.dem import Dem
@@ -34,16 +35,38 @@ if TYPE_CHECKING:
     from shared.schemas import RoverSource
 
 
-def learned_config(settings: Settings, *, raft_weights: str | None = None) -> LearnedConfig:
-    """Return the learned matchers' weights and device from the settings (``raft_weights`` overrides)."""
+def learned_config(
+    settings: Settings, method: StereoMethod | None = None, *, raft_weights: str | None = None
+) -> LearnedConfig:
+    """Return the learned matchers' configuration for a job whose stereo method is ``method``.
+
+    Only the weights ``method`` runs are resolved to local, hash-checked files (a RAFT-Stereo
+    URL is fetched once into ``weights_dir/raft/``): a job with another method touches no
+    network and needs no weights.  ``raft_weights`` overrides ``MARSPRINT_RAFT_WEIGHTS``; the
+    networks are kept in this process's :data:`services.worker.weights.MODELS`.
+
+    Raises
+    ------
+    MissingWeightsError
+        ``raft*`` without a checkpoint, or its file absent or not downloadable.
+    ExtrasMissingError
+        ``psmnet`` before ``scripts/setup_extras.sh``.
+    InvalidWeightsError
+        A SHA-256 mismatch.
+    """
+    from services.worker import weights
     from services.worker.pipeline.learned.runtime import LearnedConfig
 
-    return LearnedConfig(
-        raft_weights=raft_weights or settings.raft_weights,
-        raft_weights_sha256=settings.raft_weights_sha256,
-        device=settings.device,
-        weights_dir=settings.weights_dir,
-    )
+    raft = psmnet = None
+    if method in (StereoMethod.raft, StereoMethod.raft_realtime):
+        raft = weights.resolve_raft_weights(
+            raft_weights or settings.raft_weights,
+            sha256=settings.raft_weights_sha256,
+            weights_dir=settings.weights_dir,
+        )
+    elif method is StereoMethod.psmnet:
+        psmnet = weights.psmnet_weights_path(settings.weights_dir)
+    return LearnedConfig(raft_weights=raft, psmnet_weights=psmnet, device=settings.device, models=weights.MODELS)
 
 
 def run_context(
@@ -57,8 +80,10 @@ def run_context(
 ) -> RunContext:
     """Return a run context with the deployment's limits and learned-matcher configuration.
 
-    The API checks uploads against the same ``Settings`` values, so the worker never accepts
-    what the API would refuse, nor the reverse.
+    Without ``learned``, the weights of ``options.stereo`` are resolved here (see
+    :func:`learned_config`), so missing or bad weights fail the job before it starts.  The API
+    checks uploads against the same ``Settings`` values, so the worker never accepts what the
+    API would refuse, nor the reverse.
     """
     from services.worker.pipeline.progress import never_cancel, no_progress
     from services.worker.pipeline.run import RunContext
@@ -67,7 +92,7 @@ def run_context(
         options=options,
         out_dir=out_dir,
         max_work_pixels=settings.max_work_pixels,
-        learned=learned or learned_config(settings),
+        learned=learned if learned is not None else learned_config(settings, options.stereo),
         progress=progress or no_progress,
         should_cancel=should_cancel or never_cancel,
     )

@@ -4,15 +4,19 @@ A static scan of every ``import`` in ``services/worker/pipeline`` (lazy imports 
 functions and ``TYPE_CHECKING`` blocks included), so the rules hold without importing torch,
 Open3D or anything else: the pipeline imports nothing of the worker layer (rover sources,
 Celery, the CLI, nor any other module of ``services/worker`` outside the pipeline: decoding
-uploads, fetching and leases are the worker layer's), the API (FastAPI) or the process
-settings (``shared.config``); stages do not import the metrics and metrics do not import
-stages; ``geometry`` is a leaf; and no module loads the matchers the default method does not
-run (``stereo_alternatives``).
+uploads, fetching and leases are the worker layer's), the network (``urllib``, ``http``,
+``socket``, ``requests``: weights and rover images are fetched by the worker layer), the API
+(FastAPI) or the process settings (``shared.config``); stages do not import the metrics and
+metrics do not import stages; ``geometry`` is a leaf; and no module loads the matchers the
+default method does not run (``stereo_alternatives``).  The learned matchers' weights module keeps no module-level
+mutable state: its network cache is an object the caller owns and passes in.
 """
 
 from __future__ import annotations
 
 import ast
+import threading
+import types
 from pathlib import Path
 
 import pytest
@@ -32,6 +36,10 @@ FORBIDDEN = (
     "fastapi",
     "starlette",
     "shared.config",
+    "urllib",
+    "http",
+    "socket",
+    "requests",
 )
 #: Stage modules and packages (numpy in, numpy out), named relative to the pipeline.
 STAGES = (
@@ -116,6 +124,14 @@ def in_part(module: str, parts: tuple[str, ...]) -> bool:
     return within(module, tuple(f"{PIPELINE}.{p}" for p in parts))
 
 
+def no_mutable_module_state(module: types.ModuleType) -> list[str]:
+    """Names of a module's attributes that are mutable containers, locks or caches (dunders aside)."""
+    from services.worker.pipeline.learned.weights import ModelCache
+
+    mutable = (dict, set, list, bytearray, type(threading.Lock()), type(threading.RLock()), ModelCache)
+    return sorted(k for k, v in vars(module).items() if not k.startswith("__") and isinstance(v, mutable))
+
+
 def test_scanner_sees_lazy_relative_and_from_imports() -> None:
     source = (
         "from . import stereo\n"
@@ -127,6 +143,7 @@ def test_scanner_sees_lazy_relative_and_from_imports() -> None:
     names = imported_names(source, f"{PIPELINE}.run")
     assert {f"{PIPELINE}.stereo", "services.worker.sources", "shared.config", "numpy"} <= names
     assert within("services.worker.sources.fetch", FORBIDDEN) and not within("services.worker.sourcesx", FORBIDDEN)
+    assert within("urllib.request", FORBIDDEN) and within("http.client", FORBIDDEN)
     # The scan covers the real tree: the stages and the leaf are all there.
     for part in (*STAGES, "geometry", "metrics", "run"):
         assert any(in_part(m, (part,)) for m in MODULES), part
@@ -165,3 +182,14 @@ def test_metrics_do_not_import_stages_or_the_job(module: str) -> None:
 def test_geometry_is_a_leaf(module: str) -> None:
     project = [n for n in MODULES[module] if within(n, ("services", "shared", "benchmarks"))]
     assert sorted(n for n in project if not within(n, LEAF_ALLOWED)) == []
+
+
+def test_learned_weights_module_keeps_no_mutable_state() -> None:
+    from services.worker.pipeline.learned import weights
+
+    # The check sees such state: a module holding a dict, a lock and a cache is flagged.
+    probe = types.ModuleType("probe")
+    for name, value in (("models", {}), ("lock", threading.Lock()), ("cache", weights.ModelCache())):
+        setattr(probe, name, value)
+    assert no_mutable_module_state(probe) == ["cache", "lock", "models"]
+    assert no_mutable_module_state(weights) == []

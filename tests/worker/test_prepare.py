@@ -20,8 +20,10 @@ from shared.errors import (
     CalibrationError,
     ImageFormatError,
     ImageTooLargeError,
+    InvalidWeightsError,
+    MissingWeightsError,
 )
-from shared.schemas import JobOptions
+from shared.schemas import JobOptions, StereoMethod
 
 
 def _png(path: Path, h: int, w: int) -> Path:
@@ -38,11 +40,49 @@ def test_load_pair_refuses_what_the_settings_refuse(tmp_path: Path) -> None:
 
 
 def test_run_context_carries_the_deployment_limits_and_learned_configuration(tmp_path: Path) -> None:
-    settings = Settings(_env_file=None, max_work_pixels=999, device="cpu", raft_weights="a.pth", weights_dir=tmp_path)
-    ctx = prepare.run_context(settings, JobOptions(), tmp_path / "out")
-    assert ctx.max_work_pixels == 999 and ctx.options == JobOptions()
-    assert (ctx.learned.device, ctx.learned.raft_weights, ctx.learned.weights_dir) == ("cpu", "a.pth", tmp_path)
-    assert prepare.learned_config(settings, raft_weights="b.pth").raft_weights == "b.pth"
+    from services.worker import weights
+
+    ckpt, other = tmp_path / "a.pth", tmp_path / "b.pth"
+    ckpt.write_bytes(b"a")
+    other.write_bytes(b"b")
+    settings = Settings(_env_file=None, max_work_pixels=999, device="cpu", raft_weights=str(ckpt), weights_dir=tmp_path)
+    ctx = prepare.run_context(settings, JobOptions(stereo="raft-realtime"), tmp_path / "out")
+    assert ctx.max_work_pixels == 999 and ctx.options == JobOptions(stereo="raft-realtime")
+    assert (ctx.learned.device, ctx.learned.raft_weights, ctx.learned.psmnet_weights) == ("cpu", ckpt, None)
+    assert ctx.learned.models is weights.MODELS  # one network cache per worker process
+    assert prepare.learned_config(settings, StereoMethod.raft, raft_weights=str(other)).raft_weights == other
+
+
+def test_only_the_jobs_method_has_its_weights_resolved(tmp_path: Path) -> None:
+    # An unreachable URL and no PSMNet file: a job that runs neither needs neither.
+    settings = Settings(_env_file=None, raft_weights="http://127.0.0.1:9/absent.pth", weights_dir=tmp_path / "w")
+    for method in (StereoMethod.sgbm, StereoMethod.sgbm_refined, StereoMethod.mccnn, None):
+        config = prepare.learned_config(settings, method)
+        assert config.raft_weights is None and config.psmnet_weights is None
+    assert prepare.run_context(settings, JobOptions(), tmp_path / "out").learned.raft_weights is None
+    assert not (tmp_path / "w").exists()  # nothing downloaded
+
+
+@pytest.mark.parametrize(
+    ("method", "code"),
+    [("raft", "raft_weights_missing"), ("raft-realtime", "raft_weights_missing"), ("psmnet", "extras_missing")],
+)
+def test_exception_a_learned_job_without_its_weights_fails_before_it_runs(
+    tmp_path: Path, method: str, code: str
+) -> None:
+    settings = Settings(_env_file=None, raft_weights=None, weights_dir=tmp_path)
+    with pytest.raises(MissingWeightsError) as err:
+        prepare.run_context(settings, JobOptions(stereo=method), tmp_path / "out")
+    assert err.value.code == code and err.value.detail
+
+
+def test_exception_a_learned_job_with_bad_weights(tmp_path: Path) -> None:
+    ckpt = tmp_path / "a.pth"
+    ckpt.write_bytes(b"a")
+    settings = Settings(_env_file=None, raft_weights=str(ckpt), raft_weights_sha256="0" * 64, weights_dir=tmp_path)
+    with pytest.raises(InvalidWeightsError) as err:
+        prepare.run_context(settings, JobOptions(stereo="raft"), tmp_path / "out")
+    assert err.value.code == "invalid_weights"
 
 
 def test_raw_pairs_carry_where_the_rover_stood(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:

@@ -22,7 +22,7 @@ def env(tmp_path, redis_url, jobs):
     return settings, jobs, LocalArtifactStore(settings.artifact_dir)
 
 
-def submit(jobs, store, *, kind=JobKind.upload, calibration=True):
+def submit(jobs, store, *, kind=JobKind.upload, calibration=True, stereo=None):
     job_id = str(uuid.uuid4())
     inputs = source = None
     if kind is JobKind.upload:
@@ -33,7 +33,7 @@ def submit(jobs, store, *, kind=JobKind.upload, calibration=True):
             store.put_bytes(job_id, "calibration.json", b"{}")
     else:
         source = RoverSource(mission="msl", sol=10, sclk="123", camera="navcam")
-    options = JobOptions(formats=["stl"])
+    options = JobOptions(formats=["stl"], **({"stereo": stereo} if stereo else {}))
     jobs.create(JobRecord(id=job_id, kind=kind, options=options, inputs=inputs, source=source))
     payload = TaskPayload(job_id=uuid.UUID(job_id), kind=kind, options=options, inputs=inputs, source=source)
     return job_id, payload.model_dump(mode="json")
@@ -178,6 +178,22 @@ def test_failures_end_failed_with_a_code(env, monkeypatch, exc, code, fragment):
     assert "/secret" not in rec.error_detail
 
 
+@pytest.mark.parametrize(
+    ("sha256", "code", "fragment"),
+    [(None, "raft_weights_missing", "does not exist"), ("0" * 64, "invalid_weights", "SHA-256")],
+)
+def test_a_learned_job_with_missing_or_bad_weights_fails_with_their_code(env, fake, tmp_path, sha256, code, fragment):
+    settings, jobs, store = env
+    ckpt = tmp_path / "raft.pth"
+    if sha256 is not None:
+        ckpt.write_bytes(b"not the expected checkpoint")
+    settings = settings.model_copy(update={"raft_weights": str(ckpt), "raft_weights_sha256": sha256})
+    job_id, payload = submit(jobs, store, stereo="raft")
+    assert run_it((settings, jobs, store), payload) == {"job_id": job_id, "status": "failed", "error": code}
+    rec = jobs.get(job_id)
+    assert rec.error_code == code and fragment in rec.error_detail and fake.calls == []
+
+
 def test_missing_inputs_fail_as_storage_errors(env, fake):
     _, jobs, store = env
     job_id, payload = submit(jobs, store)
@@ -217,7 +233,8 @@ def test_rover_jobs_call_the_rover_entry_point(env, monkeypatch):
     # The pipeline gets the fetched pair, and the deployment's limits and learned configuration.
     ctx = seen["ctx"]
     assert seen["job"] == "fetched pair" and ctx.max_work_pixels == settings.max_work_pixels
-    assert ctx.learned.weights_dir == settings.weights_dir and ctx.options.formats == ["stl"]
+    assert ctx.learned.device == settings.device and ctx.options.formats == ["stl"]
+    assert ctx.learned.raft_weights is None  # the job's method (the default) needs no weights
 
 
 def test_celery_app_is_configured_for_at_least_once_delivery():

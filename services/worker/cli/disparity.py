@@ -81,7 +81,7 @@ def run(args: argparse.Namespace) -> int:
     start = time.perf_counter()
     match = match_pair(
         grey_l, grey_r, method, params.stereo, calib=work_calib, max_disparity=max_disp, iters=args.raft_iters,
-        learned=learned_from_args(args, settings), learned_params=params.learned,
+        learned=learned_from_args(args, settings, method), learned_params=params.learned,
     )  # fmt: skip
     disparity = match.disparity
     seconds = time.perf_counter() - start

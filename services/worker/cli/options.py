@@ -121,11 +121,14 @@ def add_learned_options(parser: argparse.ArgumentParser) -> None:
     )
 
 
-def learned_from_args(args: argparse.Namespace, settings: Settings) -> LearnedConfig:
-    """Return the learned matchers' configuration: the settings, with ``--raft-weights`` when given."""
+def learned_from_args(args: argparse.Namespace, settings: Settings, method: StereoMethod) -> LearnedConfig:
+    """Return the learned matchers' configuration for ``method``: the settings, with ``--raft-weights`` when given.
+
+    Only ``method``'s weights are resolved (and a URL fetched); see :func:`services.worker.prepare.learned_config`.
+    """
     from services.worker.prepare import learned_config
 
-    return learned_config(settings, raft_weights=getattr(args, "raft_weights", None))
+    return learned_config(settings, method, raft_weights=getattr(args, "raft_weights", None))
 
 
 def options_from_args(args: argparse.Namespace) -> JobOptions:
@@ -166,5 +169,5 @@ def job_context(args: argparse.Namespace) -> tuple[Settings, RunContext]:
     settings = get_settings()
     options = options_from_args(args)
     out = output_dir(args.out)
-    learned = learned_from_args(args, settings)
+    learned = learned_from_args(args, settings, options.stereo)
     return settings, prepare.run_context(settings, options, out, progress=stderr_progress(), learned=learned)

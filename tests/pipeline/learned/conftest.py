@@ -7,7 +7,6 @@ from pathlib import Path
 import pytest
 import torch
 
-from services.worker.pipeline.learned import weights
 from tests.pipeline.learned.helpers import random_checkpoint
 
 
@@ -20,9 +19,3 @@ def raft_checkpoints(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path
         paths[name] = root / f"raftstereo-{name}.pth"
         torch.save(random_checkpoint(name), paths[name])
     return paths
-
-
-@pytest.fixture(autouse=True)
-def _fresh_learned_state() -> None:
-    """No verified-hash memo leaks between tests."""
-    weights._verified.clear()

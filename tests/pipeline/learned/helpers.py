@@ -47,9 +47,9 @@ def random_checkpoint(name: str, seed: int = 0) -> OrderedDict[str, torch.Tensor
     return state
 
 
-def config_for(path: Path | str | None, tmp_path: Path, **extra: Any) -> LearnedConfig:
-    """A learned-matcher configuration pointing RAFT at ``path``, downloads into ``tmp_path``, CPU device."""
-    return LearnedConfig(raft_weights=None if path is None else str(path), weights_dir=tmp_path, device="cpu", **extra)
+def config_for(path: Path | None, **extra: Any) -> LearnedConfig:
+    """A learned-matcher configuration pointing RAFT at the local checkpoint ``path``, CPU device, no cache."""
+    return LearnedConfig(raft_weights=path, device="cpu", **extra)
 
 
 def shifted_pair(height: int, width: int, shift: int, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:

@@ -1,10 +1,10 @@
 """Learned stereo matchers: RAFT-Stereo (user checkpoints), PSMNet and MC-CNN (registry weights).
 
 The stereo stage dispatches ``raft``, ``raft-realtime``, ``psmnet`` and ``mccnn`` to
-:func:`infer_learned` with a :class:`LearnedConfig` (weights, device) built by the worker layer;
-the result carries the disparity and what the run did (device, iterations, seconds) for the
-report.  Torch, the networks and their weights load on first use, so importing this package
-stays light.
+:func:`infer_learned` with a :class:`LearnedConfig` (local weights files, device, network cache)
+built by the worker layer; the result carries the disparity and what the run did (device,
+iterations, seconds) for the report.  Torch, the networks and their weights load on first use,
+so importing this package stays light.
 """
 
 from __future__ import annotations
@@ -41,7 +41,7 @@ def infer_learned(
     method : StereoMethod
         ``raft`` (Middlebury-family checkpoint), ``raft-realtime``, ``psmnet`` or ``mccnn``.
     config : LearnedConfig
-        Weights and device.
+        Weights files, device and network cache.
     max_disparity : int, optional
         Largest plausible disparity, px: the search range of ``mccnn`` and ``psmnet`` (beyond
         their defaults), and an upper validity bound for all.
@@ -58,7 +58,7 @@ def infer_learned(
     Raises
     ------
     MissingWeightsError
-        ``raft*`` without a configured checkpoint (code ``raft_weights_missing``), or
+        ``raft*`` without a checkpoint file (code ``raft_weights_missing``), or
         ``psmnet``/``mccnn`` before ``scripts/setup_extras.sh`` (code ``extras_missing``).
     """
     if method in (StereoMethod.raft, StereoMethod.raft_realtime):

@@ -24,7 +24,7 @@ import numpy.typing as npt
 from services.worker.pipeline.learned.common import Float32Array, check_pair, finalize_disparity
 from services.worker.pipeline.learned.device import select_device
 from services.worker.pipeline.learned.runtime import LearnedConfig, LearnedRun
-from services.worker.pipeline.learned.weights import cached_model, load_strict, read_state_dict
+from services.worker.pipeline.learned.weights import ModelCache, cached_model, load_strict, read_state_dict
 from services.worker.pipeline.params import DEFAULT_PARAMS, LearnedParams
 from shared.errors import ExtrasMissingError, InputError
 
@@ -49,8 +49,8 @@ def _extras() -> tuple[Any, Any, Any]:
     return get_weights, cost_volume_bind, c_libsgm
 
 
-def load_mccnn_fast(device_name: str) -> Any:
-    """Return the MC-CNN-fast feature network with the package's Middlebury weights (cached)."""
+def load_mccnn_fast(device_name: str, models: ModelCache | None = None) -> Any:
+    """Return the MC-CNN-fast feature network with the package's Middlebury weights (cached in ``models``)."""
     get_weights, _, _ = _extras()
 
     def build() -> Any:
@@ -67,7 +67,7 @@ def load_mccnn_fast(device_name: str) -> Any:
         load_strict(model, read_state_dict(path), path)
         return model.conv_blocks.eval().to(device_name)
 
-    return cached_model(("mccnn-fast", device_name), build)
+    return cached_model(models, ("mccnn-fast", device_name), build)
 
 
 def normalise(image: Float32Array) -> Float32Array:
@@ -264,7 +264,7 @@ def infer_disparity(
     max_disparity : float, optional
         Largest disparity searched, px (default ``params.mccnn_max_disparity``).
     config : LearnedConfig
-        Device of the feature network (the weights come with the package).
+        Device and cache of the feature network (the weights come with the package).
     params : LearnedParams
         Penalties, checks and filters.
 
@@ -288,7 +288,7 @@ def infer_disparity(
         raise InputError(f"mccnn needs at least 3 disparity candidates, got {ndisp}", ndisp=ndisp, width=width)
     device = select_device(config.device)
     start = time.perf_counter()
-    network = load_mccnn_fast(str(device))
+    network = load_mccnn_fast(str(device), config.models)
     feat_l = features(normalise(left32), network, device)
     feat_r = features(normalise(right32), network, device)
     p1_l, p2_l = penalties(left32, right32, params)

@@ -1,8 +1,10 @@
 """What the learned matchers are given (``LearnedConfig``) and what they report back (``LearnedRun``).
 
 The worker layer builds a :class:`LearnedConfig` from its deployment settings (``MARSPRINT_*``)
-or the CLI's flags and passes it down; nothing in this package reads process settings,
-module globals or thread-locals.  Each matcher returns its run information with the disparity.
+or the CLI's flags and passes it down: the weights already resolved to local, hash-checked
+files (a URL is fetched there, not here), the device, and the network cache it owns.  Nothing
+in this package reads process settings, touches the network, or keeps module globals or
+thread-locals.  Each matcher returns its run information with the disparity.
 """
 
 from __future__ import annotations
@@ -15,21 +17,25 @@ import numpy as np
 import numpy.typing as npt
 from pydantic import BaseModel, ConfigDict, Field
 
+from services.worker.pipeline.learned.weights import ModelCache
+
 
 class LearnedConfig(BaseModel):
-    """Where the learned matchers find their weights and which device they run on.
+    """The learned matchers' weights files, device and network cache.
 
-    No defaults are restated here: unset fields mean "not configured" (a RAFT job then fails
-    with ``raft_weights_missing``, PSMNet with ``extras_missing``); the deployment's values
-    come from ``Settings`` through the worker layer.
+    No defaults are restated here: unset weights mean "not resolved" (a RAFT job then fails
+    with ``raft_weights_missing``, PSMNet with ``extras_missing``); the worker layer resolves
+    them from ``Settings`` for the job's stereo method only.
     """
 
-    model_config = ConfigDict(frozen=True, extra="forbid")
+    model_config = ConfigDict(frozen=True, extra="forbid", arbitrary_types_allowed=True)
 
-    raft_weights: str | None = Field(default=None, description="RAFT-Stereo checkpoint: a path or URL.")
-    raft_weights_sha256: str | None = Field(default=None, description="Expected SHA-256 of that checkpoint.")
+    raft_weights: Path | None = Field(default=None, description="Local, checked RAFT-Stereo checkpoint.")
+    psmnet_weights: Path | None = Field(default=None, description="Local, checked PSMNet KITTI-2015 checkpoint.")
     device: str | None = Field(default=None, description="Torch device (cpu, cuda, cuda:1); None = CUDA if present.")
-    weights_dir: Path | None = Field(default=None, description="Downloaded and bundled weights (raft/, psmnet/).")
+    models: ModelCache | None = Field(
+        default=None, description="Built networks, owned by the caller (one per worker); None = build each time."
+    )
 
 
 @dataclass(frozen=True)

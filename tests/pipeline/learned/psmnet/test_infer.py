@@ -4,17 +4,19 @@ import numpy as np
 import pytest
 
 from services.worker.pipeline.learned.psmnet.infer import infer_disparity, load_psmnet, search_depth
-from services.worker.pipeline.learned.weights import psmnet_weights_path
+from services.worker.pipeline.learned.weights import ModelCache
 from services.worker.pipeline.params import LearnedParams
 from services.worker.prepare import learned_config
+from services.worker.weights import psmnet_weights_path
 from shared.config import get_settings
 from shared.errors import MissingWeightsError
+from shared.schemas import StereoMethod
 from tests.pipeline.learned.helpers import motorcycle
 
 
 def _weights_or_skip() -> None:
     try:
-        psmnet_weights_path(learned_config(get_settings()))
+        psmnet_weights_path(get_settings().weights_dir)
     except MissingWeightsError as exc:
         pytest.skip(f"PSMNet KITTI weights absent (scripts/setup_extras.sh extracts them): {exc.detail}")
 
@@ -28,14 +30,15 @@ def test_search_depth_is_trained_depth_or_deeper() -> None:
 
 def test_real_checkpoint_loads_strict() -> None:
     _weights_or_skip()
-    model = load_psmnet(psmnet_weights_path(learned_config(get_settings())), "cpu")  # load_strict inside
-    assert model is load_psmnet(psmnet_weights_path(learned_config(get_settings())), "cpu")  # loaded once per process
+    models = ModelCache()
+    model = load_psmnet(psmnet_weights_path(get_settings().weights_dir), "cpu", models)  # load_strict inside
+    assert model is load_psmnet(psmnet_weights_path(get_settings().weights_dir), "cpu", models)  # loaded once per cache
 
 
 def test_feature_motorcycle_sensible_disparity() -> None:
     _weights_or_skip()
     left, right, gt = motorcycle(0.35)
-    run = infer_disparity(left, right, config=learned_config(get_settings()))
+    run = infer_disparity(left, right, config=learned_config(get_settings(), StereoMethod.psmnet))
     disp, info = run.disparity, run.info
     assert disp.shape == left.shape and disp.dtype == np.float32
     known = np.isfinite(gt)

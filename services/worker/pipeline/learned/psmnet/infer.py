@@ -14,7 +14,13 @@ from services.worker.pipeline.learned.common import (
 )
 from services.worker.pipeline.learned.device import select_device
 from services.worker.pipeline.learned.runtime import LearnedConfig, LearnedRun
-from services.worker.pipeline.learned.weights import cached_model, load_strict, psmnet_weights_path, read_state_dict
+from services.worker.pipeline.learned.weights import (
+    ModelCache,
+    cached_model,
+    load_strict,
+    psmnet_weights_file,
+    read_state_dict,
+)
 from services.worker.pipeline.params import DEFAULT_PARAMS, LearnedParams
 
 if TYPE_CHECKING:
@@ -29,8 +35,8 @@ _MEAN = np.array([0.485, 0.456, 0.406], np.float32)
 _STD = np.array([0.229, 0.224, 0.225], np.float32)
 
 
-def load_psmnet(path: Path, device_name: str) -> PSMNet:
-    """Return PSMNet with the checkpoint at ``path`` on ``device_name`` (loaded strict, once per process)."""
+def load_psmnet(path: Path, device_name: str, models: ModelCache | None = None) -> PSMNet:
+    """Return PSMNet with the checkpoint at ``path`` on ``device_name`` (loaded strict, once per ``models``)."""
 
     def build() -> PSMNet:
         from services.worker.pipeline.learned.psmnet.model import PSMNet
@@ -39,7 +45,7 @@ def load_psmnet(path: Path, device_name: str) -> PSMNet:
         load_strict(model, read_state_dict(path), path)
         return model.eval().to(device_name)
 
-    model: PSMNet = cached_model(("psmnet", str(path.resolve()), device_name), build)
+    model: PSMNet = cached_model(models, ("psmnet", str(path.resolve()), device_name), build)
     return model
 
 
@@ -73,7 +79,7 @@ def infer_disparity(
         Largest plausible disparity, px: deepens the cost volume beyond 192 when larger, and
         disparities above it are set invalid.
     config : LearnedConfig
-        ``weights_dir`` and the device.
+        Checkpoint file (``psmnet_weights``), device and network cache.
     params : LearnedParams
         Search depth and tiling knobs.
 
@@ -86,14 +92,14 @@ def infer_disparity(
     Raises
     ------
     ExtrasMissingError
-        ``scripts/setup_extras.sh`` has not extracted the weights.
+        No checkpoint given, or its file is absent (``scripts/setup_extras.sh`` extracts it).
     """
     import torch
 
     left32, right32 = check_pair(left, right)
-    path = psmnet_weights_path(config)
+    path = psmnet_weights_file(config.psmnet_weights)
     device = select_device(config.device)
-    model = load_psmnet(path, str(device))
+    model = load_psmnet(path, str(device), config.models)
     depth = search_depth(max_disparity, params)
     mean = torch.from_numpy(_MEAN).view(1, 3, 1, 1).to(device)
     std = torch.from_numpy(_STD).view(1, 3, 1, 1).to(device)
@@ -114,11 +120,11 @@ def infer_disparity(
         overlap=params.tile_overlap_rows,
     )
     info = {
-            "method": "psmnet",
-            "device": str(device),
-            "max_disparity": depth,
-            "seconds": round(seconds, 3),
-            "bands": bands,
-            "weights": path.name,
+        "method": "psmnet",
+        "device": str(device),
+        "max_disparity": depth,
+        "seconds": round(seconds, 3),
+        "bands": bands,
+        "weights": path.name,
     }
     return LearnedRun(finalize_disparity(disparity, max_disparity), info)

@@ -15,7 +15,13 @@ from services.worker.pipeline.learned.common import (
 from services.worker.pipeline.learned.device import select_device
 from services.worker.pipeline.learned.raft.config import RaftStereoConfig
 from services.worker.pipeline.learned.runtime import LearnedConfig, LearnedRun
-from services.worker.pipeline.learned.weights import cached_model, load_strict, read_state_dict, resolve_raft_weights
+from services.worker.pipeline.learned.weights import (
+    ModelCache,
+    cached_model,
+    load_strict,
+    raft_weights_file,
+    read_state_dict,
+)
 from services.worker.pipeline.params import DEFAULT_PARAMS, LearnedParams
 from shared.errors import InputError
 
@@ -26,10 +32,11 @@ if TYPE_CHECKING:
 PAD_MULTIPLE = 32
 
 
-def load_raft(cfg: RaftStereoConfig, path: Path, device_name: str) -> RAFTStereo:
+def load_raft(cfg: RaftStereoConfig, path: Path, device_name: str, models: ModelCache | None = None) -> RAFTStereo:
     """Return the RAFT-Stereo network for ``cfg`` with the checkpoint at ``path`` on ``device_name``.
 
-    Built and loaded (``strict=True``, ``module.`` stripped) once per process and device.
+    Built and loaded (``strict=True``, ``module.`` stripped) once per ``models`` cache and
+    device (every call when None).
     """
 
     def build() -> RAFTStereo:
@@ -39,7 +46,7 @@ def load_raft(cfg: RaftStereoConfig, path: Path, device_name: str) -> RAFTStereo
         load_strict(model, read_state_dict(path), path)
         return model.eval().to(device_name)
 
-    model: RAFTStereo = cached_model(("raft", cfg, str(path.resolve()), device_name), build)
+    model: RAFTStereo = cached_model(models, ("raft", cfg, str(path.resolve()), device_name), build)
     return model
 
 
@@ -67,7 +74,7 @@ def infer_disparity(
     cfg : RaftStereoConfig
         Architecture of the configured checkpoint (``MIDDLEBURY`` or ``REALTIME``).
     config : LearnedConfig
-        Weights source and device.
+        Checkpoint file, device and network cache.
     iters : int, optional
         GRU iterations (the job's ``raft_iters``); default ``cfg.valid_iters``.
     max_disparity : float, optional
@@ -84,9 +91,9 @@ def infer_disparity(
     Raises
     ------
     MissingWeightsError
-        No checkpoint configured or found.
+        No checkpoint given, or its file is absent.
     InvalidWeightsError
-        Checksum or layout mismatch.
+        Unreadable file or layout mismatch.
     """
     import torch
 
@@ -94,9 +101,9 @@ def infer_disparity(
     n_iters = iters or cfg.valid_iters
     if n_iters < 1:
         raise InputError(f"RAFT-Stereo needs at least one iteration, got {n_iters}", iters=n_iters)
-    path = resolve_raft_weights(config)
+    path = raft_weights_file(config.raft_weights)
     device = select_device(config.device)
-    model = load_raft(cfg, path, str(device))
+    model = load_raft(cfg, path, str(device), config.models)
     autocast = device.type == "cuda" and cfg.mixed_precision
 
     def network(image1: torch.Tensor, image2: torch.Tensor) -> torch.Tensor:
@@ -114,12 +121,12 @@ def infer_disparity(
         overlap=params.tile_overlap_rows,
     )
     info = {
-            "method": cfg.name,
-            "device": str(device),
-            "iterations": int(n_iters),
-            "seconds": round(seconds, 3),
-            "bands": bands,
-            "mixed_precision": autocast,
-            "weights": path.name,
+        "method": cfg.name,
+        "device": str(device),
+        "iterations": int(n_iters),
+        "seconds": round(seconds, 3),
+        "bands": bands,
+        "mixed_precision": autocast,
+        "weights": path.name,
     }
     return LearnedRun(finalize_disparity(disparity, max_disparity), info)
