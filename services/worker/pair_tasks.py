@@ -360,7 +360,11 @@ def _fuse(
         path = store.fetch(job_id, scratch_name(s.progress.index), tmp / f"pair-{s.progress.index}.npz")
         points.append(FramePoints.load(path))
     out_dir = tmp / "out"
-    ctx = prepare.run_context(settings, options, out_dir, progress=progress, should_cancel=hooks.should_cancel)
+    # The pairs were matched by their own tasks: fusing and printing needs no matcher weights.
+    ctx = prepare.run_context(
+        settings, options, out_dir, progress=progress, should_cancel=hooks.should_cancel,
+        learned=prepare.learned_config(settings),
+    )  # fmt: skip
     mosaic.fuse_and_print(points, ctx, failures=tuple(failures))
     return tasks._publish(store, job_id, out_dir, hooks)
 

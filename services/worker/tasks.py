@@ -211,8 +211,10 @@ def _run_pipeline(
     from services.worker import prepare
     from services.worker.pipeline import run
 
+    # A DEM print runs no stereo: its options' matcher needs no weights.
+    learned = prepare.learned_config(settings) if task.kind is JobKind.dem else None
     ctx = prepare.run_context(
-        settings, task.options, out_dir, progress=hooks.progress, should_cancel=hooks.should_cancel
+        settings, task.options, out_dir, progress=hooks.progress, should_cancel=hooks.should_cancel, learned=learned
     )
     if task.kind is JobKind.rover and isinstance(task.source, RoverSource):
         job = prepare.fetch_rover_pair(

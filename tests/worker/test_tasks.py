@@ -194,6 +194,32 @@ def test_a_learned_job_with_missing_or_bad_weights_fails_with_their_code(env, fa
     assert rec.error_code == code and fragment in rec.error_detail and fake.calls == []
 
 
+def test_a_dem_job_naming_a_learned_matcher_needs_no_weights(env, monkeypatch):
+    # A DEM print runs no stereo, so a RAFT method in its options must not ask for a checkpoint.
+    from services.worker.pipeline import dem_job
+
+    settings, jobs, store = env
+    settings = settings.model_copy(update={"raft_weights": None})
+    job_id = str(uuid.uuid4())
+    inputs = TaskInputs(dem="dem.tif")
+    store.put_bytes(job_id, "dem.tif", b"D")
+    options = JobOptions(formats=["stl"], stereo="raft")
+    jobs.create(JobRecord(id=job_id, kind=JobKind.dem, options=options, inputs=inputs))
+    payload = TaskPayload(job_id=uuid.UUID(job_id), kind=JobKind.dem, options=options, inputs=inputs)
+    seen = {}
+
+    def fake_print(dem, ctx, *, source):
+        seen.update(dem=dem, ctx=ctx)
+        ctx.out_dir.mkdir(parents=True, exist_ok=True)
+        (ctx.out_dir / "metrics.json").write_text("{}")
+        return {}
+
+    monkeypatch.setattr(prepare, "load_dem", lambda path, *, max_pixels: "decoded dem")
+    monkeypatch.setattr(dem_job, "print_dem_job", fake_print)
+    assert run_it((settings, jobs, store), payload.model_dump(mode="json"))["status"] == "succeeded"
+    assert seen["dem"] == "decoded dem" and seen["ctx"].learned.raft_weights is None
+
+
 def test_missing_inputs_fail_as_storage_errors(env, fake):
     _, jobs, store = env
     job_id, payload = submit(jobs, store)
