@@ -214,8 +214,12 @@ def test_demo_pair_from_upload_to_watertight_stl(
     percents = []
 
     def finished() -> bool:
+        # The status first: once it reads final, the bar read after it shows the final update too
+        # (the page sets both in one handler); read the other way round, a job finishing between
+        # the two reads would leave its last percent unseen.
+        done = _data(browser, "job", "status") in ("succeeded", "failed", "cancelled")
         percents.append(int(browser.execute_script("return document.getElementById('progress').value")))
-        return _data(browser, "job", "status") in ("succeeded", "failed", "cancelled")
+        return done
 
     _wait("the job to finish", finished, timeout=600)
     assert _data(browser, "job", "status") == "succeeded", _text(browser, "job-error")
