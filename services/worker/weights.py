@@ -22,7 +22,6 @@ import tempfile
 import threading
 import urllib.error
 import urllib.parse
-import urllib.request
 from pathlib import Path
 
 from services.worker.pipeline.learned.weights import ModelCache, psmnet_weights_file, raft_weights_file
@@ -94,6 +93,10 @@ def verify_sha256(path: Path, expected: str | None, *, memo: VerifiedHashes | No
 
 
 def _fetch(url: str, dest: Path) -> None:
+    # urllib.request (with http.client and ssl, ~9 ms) only where a URL is fetched: every job
+    # builds its learned configuration here, and most fetch nothing.
+    import urllib.request
+
     dest.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=dest.parent, prefix=dest.name, suffix=".part")
     try:
@@ -147,7 +150,9 @@ def resolve_raft_weights(
         if not path.is_file():
             _fetch(source, path)
     elif parsed.scheme == "file":
-        path = Path(urllib.request.url2pathname(parsed.path))
+        from urllib.request import url2pathname
+
+        path = Path(url2pathname(parsed.path))
     else:
         path = Path(source).expanduser()
     raft_weights_file(path)
