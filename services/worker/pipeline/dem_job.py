@@ -10,6 +10,7 @@ the files :func:`~services.worker.pipeline.demfiles.write_dem_artifacts`, the re
 
 from __future__ import annotations
 
+from collections.abc import Callable, Mapping
 from typing import Any
 
 from services.worker.pipeline import demfiles, printable, report
@@ -27,7 +28,7 @@ def print_dem_job(
     ctx: RunContext,
     *,
     source: dict[str, Any] | None = None,
-    extra_sections: dict[str, Any] | None = None,
+    extra_sections: Mapping[str, Any] | Callable[[Mapping[str, Any]], Mapping[str, Any]] | None = None,
 ) -> MetricsReport:
     """Print a DEM, write its files into ``ctx.out_dir`` and return the report.
 
@@ -40,8 +41,10 @@ def print_dem_job(
         ``out_dir``, progress and cancellation.
     source : dict, optional
         Provenance (mission, sol, pairs' clocks, an upload's file name) for the report and headers.
-    extra_sections : dict, optional
-        Report sections computed by the caller (a mosaic's ``mosaic`` section), added as given.
+    extra_sections : dict or callable, optional
+        Report sections computed by the caller, added as given; or a function of the measured
+        sections returning them (a mosaic's ``mosaic`` section, completed with the printed top's
+        figures), so the report is assembled and written once.
 
     Returns
     -------
@@ -71,7 +74,7 @@ def print_dem_job(
         artifacts = demfiles.write_dem_artifacts(ctx.out_dir, dem, files)
     with _stage(ctx, clock, "metrics"):
         sections = report.measure_dem(dem, options, printed, source)
-        sections.update(extra_sections or {})
+        sections.update((extra_sections(sections) if callable(extra_sections) else extra_sections) or {})
     with _stage(ctx, clock, "preview"):
         from services.worker.pipeline import preview
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 from dataclasses import replace
 from pathlib import Path
 
@@ -77,9 +78,7 @@ def test_sigma_grows_with_range_as_z_squared(scene: SyntheticScene, tmp_path: Pa
     assert ratio > 0.5 * (np.median(r[far]) / np.median(r[near])) ** 2
 
 
-def test_camera_models_put_points_in_the_rover_frame_on_the_true_surface(
-    scene: SyntheticScene, tmp_path: Path
-) -> None:
+def test_camera_models_put_points_in_the_rover_frame_on_the_true_surface(scene: SyntheticScene, tmp_path: Path) -> None:
     models, axes = rover_rig(scene)
     source = {"site": 3, "drive": "120", "rover_xyz": [1.0, 2.0, -0.5], "rover_attitude": [1.0, 0.0, 0.0, 0.0]}
     job = RunInput(scene.left, scene.right, camera_models=models, source=source)
@@ -135,7 +134,12 @@ def test_reconstruct_mosaic_reports_a_failing_pair_and_prints_the_rest(scene: Sy
     assert [p.pair_id for p in report.mosaic.pairs] == ["good"]
     assert [(f.pair_id, f.code) for f in report.mosaic.failures] == [("flat", "no_texture")]
     assert report.mosaic.measured_fraction_top is not None and report.mosaic.measured_fraction_top > 0.5
-    assert (tmp_path / "metrics.json").is_file() and (tmp_path / "printable.stl").is_file()
+    # The top's figures are the print's, and metrics.json is the report returned (written once, complete).
+    assert report.mosaic.measured_fraction_top == report.printable.measured_fraction
+    assert report.mosaic.sigma_top_p95_mm == report.printable.sigma_top_mm["p95"]
+    written = json.loads((tmp_path / "metrics.json").read_text())
+    assert written["mosaic"] == report.mosaic.model_dump(mode="json")
+    assert (tmp_path / "printable.stl").is_file()
     with pytest.raises(NoValidDepthError, match="no_texture"):
         reconstruct_mosaic([bad], _ctx(tmp_path / "none"))
 

@@ -8,7 +8,7 @@ fails only when every pair does.
 
 from __future__ import annotations
 
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, replace
 from typing import TYPE_CHECKING, Any
 
@@ -134,24 +134,23 @@ def fuse_and_print(
     dem = fuse(pairs, ctx.params.mosaic, print_size_mm=ctx.options.print_size_mm)
     section = mosaic_section(pairs, dem, ctx, failures)
     source = _merged_source(pairs)
-    from services.worker.pipeline import report as report_file
     from services.worker.pipeline.dem_job import print_dem_job
 
-    report = print_dem_job(dem, ctx, source=source, extra_sections={"mosaic": section.model_dump(mode="json")})
-    # The print decides its top (footprint, region): its measured share and sigma are the top's.
-    printed = report.printable.model_dump()
-    sig_mm, sig_cm = printed.get("sigma_top_mm") or {}, printed.get("sigma_top_cm") or {}
-    top = {
-        "measured_fraction_top": printed.get("measured_fraction"),
-        "sigma_top_mean_mm": sig_mm.get("mean"),
-        "sigma_top_p95_mm": sig_mm.get("p95"),
-        "sigma_top_mean_cm": sig_cm.get("mean"),
-        "sigma_top_p95_cm": sig_cm.get("p95"),
-    }
-    section = section.model_copy(update={k: v for k, v in top.items() if v is not None})
-    report = report.model_copy(update={"mosaic": section})
-    report_file.write(ctx.out_dir / "metrics.json", report)
-    return report
+    def with_top(sections: Mapping[str, Any]) -> dict[str, Any]:
+        # The print decides its top (footprint, region): its measured share and sigma are the top's.
+        printed = sections["printable"]
+        sig_mm, sig_cm = printed.get("sigma_top_mm") or {}, printed.get("sigma_top_cm") or {}
+        top = {
+            "measured_fraction_top": printed.get("measured_fraction"),
+            "sigma_top_mean_mm": sig_mm.get("mean"),
+            "sigma_top_p95_mm": sig_mm.get("p95"),
+            "sigma_top_mean_cm": sig_cm.get("mean"),
+            "sigma_top_p95_cm": sig_cm.get("p95"),
+        }
+        completed = section.model_copy(update={k: v for k, v in top.items() if v is not None})
+        return {"mosaic": completed.model_dump(mode="json")}
+
+    return print_dem_job(dem, ctx, source=source, extra_sections=with_top)
 
 
 def _merged_source(pairs: Sequence[FramePoints]) -> dict[str, Any] | None:
