@@ -57,7 +57,11 @@ def test_two_pairs_from_the_pair_rows_to_a_fused_print_with_sigma_colours(
             browser.find_element(By.ID, f"pair{k}-{field}").send_keys(str(path))
     browser.find_element(By.ID, "submit").click()
     _wait("per-pair progress", lambda: len(browser.find_elements(By.CSS_SELECTOR, "#pair-progress li")) == 2, 120)
-    labels = [li.text for li in browser.find_elements(By.CSS_SELECTOR, "#pair-progress li")]
+    # In one script: the page rebuilds these rows at every poll, so elements found in one call
+    # can be stale by the next.
+    labels = browser.execute_script(
+        "return [...document.querySelectorAll('#pair-progress li')].map((li) => li.textContent)"
+    )
     assert all("upload pair" in label for label in labels), labels
     _wait("the fused job", lambda: _data(browser, "job", "status") == "succeeded", timeout=300)
     job = httpx.get(f"{live_api}/v1/jobs/{_job_id(browser)}").json()
@@ -68,7 +72,9 @@ def test_two_pairs_from_the_pair_rows_to_a_fused_print_with_sigma_colours(
     legend = _wait("the sigma legend", lambda: _visible(browser, "sigma-legend") and _text(browser, "sigma-legend"))
     assert "sigma" in legend or "σ" in legend
     _save_screenshot(browser, "fused-sigma.png")
-    names = {a.get_attribute("data-artifact") for a in browser.find_elements(By.CSS_SELECTOR, "#downloads a")}
+    names = set(
+        browser.execute_script("return [...document.querySelectorAll('#downloads a')].map((a) => a.dataset.artifact)")
+    )
     assert {"printable.stl", "dem.tif"} <= names
 
 
