@@ -35,6 +35,10 @@ if TYPE_CHECKING:
     from shared.schemas import RoverSource
 
 
+#: The stereo methods that run a network (and so need a LearnedConfig's weights or cache).
+_LEARNED = frozenset({StereoMethod.raft, StereoMethod.raft_realtime, StereoMethod.psmnet, StereoMethod.mccnn})
+
+
 def learned_config(
     settings: Settings, method: StereoMethod | None = None, *, raft_weights: str | None = None
 ) -> LearnedConfig:
@@ -43,7 +47,8 @@ def learned_config(
     Only the weights ``method`` runs are resolved to local, hash-checked files (a RAFT-Stereo
     URL is fetched once into ``weights_dir/raft/``): a job with another method touches no
     network and needs no weights.  ``raft_weights`` overrides ``MARSPRINT_RAFT_WEIGHTS``; the
-    networks are kept in this process's :data:`services.worker.weights.MODELS`.
+    networks are kept in this process's :data:`services.worker.weights.MODELS` (a classical
+    method's configuration names the device only).
 
     Raises
     ------
@@ -54,8 +59,11 @@ def learned_config(
     InvalidWeightsError
         A SHA-256 mismatch.
     """
-    from services.worker import weights
     from services.worker.pipeline.learned.runtime import LearnedConfig
+
+    if method not in _LEARNED:  # a classical matcher (or no stereo): no weights, no networks to keep
+        return LearnedConfig(device=settings.device)
+    from services.worker import weights
 
     raft = psmnet = None
     if method in (StereoMethod.raft, StereoMethod.raft_realtime):

@@ -59,6 +59,8 @@ def test_only_the_jobs_method_has_its_weights_resolved(tmp_path: Path) -> None:
     for method in (StereoMethod.sgbm, StereoMethod.sgbm_refined, StereoMethod.mccnn, None):
         config = prepare.learned_config(settings, method)
         assert config.raft_weights is None and config.psmnet_weights is None
+        # A network cache only where a network runs (MC-CNN's weights ship in its wheel).
+        assert (config.models is not None) == (method is StereoMethod.mccnn)
     assert prepare.run_context(settings, JobOptions(), tmp_path / "out").learned.raft_weights is None
     assert not (tmp_path / "w").exists()  # nothing downloaded
 
