@@ -1,8 +1,9 @@
 """Image-grid helpers shared by stages and metrics: grey levels, nearest valid pixels, disparity filters.
 
 Owns :func:`to_grey` (the one grey conversion: stereo's input preparation, stereo metrics,
-benchmarks), the row-neighbour search (:func:`row_neighbours`, :func:`nearest_along_row`) that
-the gap filling and the Middlebury metrics share, and the filters of a NaN-masked disparity
+benchmarks), the row-neighbour search (one int32 running-extremum pass behind
+:func:`row_neighbours`, :func:`nearest_along_row`, the gap filling and the masked median; the
+stereo metrics read :func:`nearest_along_row`), and the filters of a NaN-masked disparity
 map that the refined matcher applies (:func:`left_right_consistency`, :func:`lr_disagreement`,
 :func:`fill_small_gaps`, :func:`masked_median`).  A leaf: numpy, and OpenCV's median filter
 imported where it is used.
